@@ -1,0 +1,53 @@
+# FADM defaults for every node: the real 3x3 testbed.
+# Shared values under /**; node-specific ones under the node's name (see ../shared/INTERFACE.md).
+# Override one value on top of this file with: -p <node>:<name>:=<value>
+/**:
+  ros__parameters:
+    grid:
+      rows: 3          # cells along y
+      cols: 3          # cells along x
+      spacing: 0.5     # m between neighbouring cell centres
+    # cell_x, cell_y (double arrays, m) override the grid with any layout when set.
+    wheel_radius: 0.03 # m
+    object:
+      length: 1.3      # m, along the object's body x
+      width: 1.2       # m, along the object's body y
+      mass: 5.0        # kg (6 mm plexiglass sheet)
+      # vertices_x, vertices_y (double arrays, m, body frame, counter-clockwise)
+      # replace the rectangle with any convex polygon when set.
+    actuator:
+      steer_rate_max: 6.0     # rad/s, steering servo slew limit
+      wheel_accel_max: 60.0   # rad/s^2, wheel motor acceleration limit
+      wheel_rate_max: 20.0    # rad/s, wheel motor speed limit (0.6 m/s at the rim)
+
+controller:
+  ros__parameters:
+    law: object_centred      # or: paper
+    k1: 0.6                  # 1/s, gain on x error
+    k2: 0.6                  # 1/s, gain on y error
+    k3: 0.6                  # 1/s, gain on yaw error
+    rate_hz: 50.0            # command rate when no new pose arrives
+    pose_timeout: 0.25       # s, a pose older than this stops the wheels
+    max_wheel_speed: 0.25    # m/s at the rim; all cells scaled together above it
+    steer_hold_speed: 0.001  # m/s, below it a cell keeps its steering angle
+    goal_tolerance_xy: 0.002 # m
+    goal_tolerance_yaw: 0.01 # rad
+
+sim:
+  ros__parameters:
+    initial_pose: [0.4, -0.4, 2.6]  # x (m), y (m), yaw (rad): the paper's experiment
+    initial_steer: 0.0              # rad, every cell
+    actuators: internal             # internal: cells modelled from cell_commands; external: from cell_states
+    physics_rate_hz: 200.0          # integration steps per simulated second
+    lockstep: true                  # wait for the controller's answer to each pose (deterministic)
+    lockstep_timeout: 2.0           # s of wall time to wait for that answer before going on
+    real_time_factor: 0.0           # 0: as fast as possible; 1: paced to the wall clock
+    command_timeout: 0.2            # s, wheels stop when no valid command came for this long
+    pose_rate_hz: 50.0              # camera frame rate
+    pose_latency: 0.02              # s, exposure to publication
+    pose_noise_xy: 0.0003           # m, standard deviation per axis
+    pose_noise_yaw: 0.001           # rad, standard deviation
+    mu_roll: 0.8                    # friction along a wheel's rolling direction
+    mu_lateral: 0.8                 # friction across it
+    steer_offset_std: 0.0           # rad, per-cell steering misalignment (Theorem III.1's delta)
+    seed: 1

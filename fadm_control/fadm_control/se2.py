@@ -1,0 +1,29 @@
+"""Planar rigid-body helpers shared by every package: angle wrapping, yaw from quaternions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
+    """Angle(s) in rad wrapped to (-pi, pi], as REP 103 asks."""
+    wrapped = np.asarray(-np.remainder(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi) + np.pi)
+    return wrapped
+
+
+def wrap_scalar(angle: float) -> float:
+    """One angle in rad wrapped to (-pi, pi], without numpy's per-call cost."""
+    return math.pi - math.fmod(math.fmod(math.pi - angle, 2.0 * math.pi) + 2.0 * math.pi, 2.0 * math.pi)
+
+
+def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """Rotation about z (rad) of a quaternion; it need not be normalised."""
+    return math.atan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
+
+
+def quaternion_from_yaw(yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of a rotation by `yaw` rad about z."""
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)

@@ -1,0 +1,22 @@
+from setuptools import find_packages, setup
+
+package_name = "fadm_drivers"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="FADM developers",
+    maintainer_email="fadm@example.com",
+    description="FADM serial driver for the cell motor boards, their wire protocol, and a board emulator on a pseudo-terminal.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [],
+    },
+)

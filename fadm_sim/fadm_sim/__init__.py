@@ -1,0 +1,1 @@
+"""FADM simulation: object mechanics under frictional contact, cell actuators, camera model, the sim node."""
