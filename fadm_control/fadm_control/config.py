@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from ament_index_python.packages import get_package_share_directory
 
 ParamValue = bool | int | float | str | list[float] | list[int] | list[str] | list[bool]
 Params = Mapping[str, Any]
@@ -62,9 +63,7 @@ def read_params_file(path: str | os.PathLike[str], node_name: str) -> dict[str, 
         section = document.get(key)
         if section is None:
             continue
-        if not isinstance(section, Mapping) or not isinstance(
-            section.get("ros__parameters", {}), Mapping
-        ):
+        if not isinstance(section, Mapping) or not isinstance(section.get("ros__parameters", {}), Mapping):
             raise ConfigError(f"{path}: section {key!r} must hold a ros__parameters mapping")
         merged.update(flatten(section.get("ros__parameters") or {}))
     return merged
@@ -79,10 +78,8 @@ def default_config_path() -> Path:
     if source_tree.is_file():
         return source_tree
     try:
-        from ament_index_python.packages import get_package_share_directory
-
         return Path(get_package_share_directory("fadm_control")) / "config" / "fadm.yaml"
-    except (ImportError, LookupError):
+    except LookupError:
         return source_tree
 
 
@@ -157,9 +154,7 @@ class CellLayout:
 
     def contains(self, x: float, y: float) -> bool:
         """Whether (x, y) lies within the bounding box of the cell centres."""
-        return bool(
-            self.x.min() <= x <= self.x.max() and self.y.min() <= y <= self.y.max()
-        )
+        return bool(self.x.min() <= x <= self.x.max() and self.y.min() <= y <= self.y.max())
 
     @classmethod
     def grid(cls, rows: int, cols: int, spacing: float) -> CellLayout:
@@ -212,7 +207,9 @@ class ObjectSpec:
             )
         vertices = np.column_stack([vx, vy])
         edges = np.roll(vertices, -1, axis=0) - vertices
-        turns = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+        turns = (
+            edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+        )
         if np.any(turns <= 0.0):
             raise ConfigError("object vertices must form a convex polygon, counter-clockwise")
         return cls(vertices, mass)

@@ -10,13 +10,15 @@ from numpy.typing import ArrayLike, NDArray
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
     """Angle(s) in rad wrapped to (-pi, pi], as REP 103 asks."""
-    wrapped = np.asarray(-np.remainder(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi) + np.pi)
-    return wrapped
+    wrapped = np.pi - np.remainder(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
+    # remainder can round up to exactly 2 pi for a tiny negative argument, giving -pi.
+    return np.asarray(np.where(wrapped <= -np.pi, np.pi, wrapped))
 
 
 def wrap_scalar(angle: float) -> float:
     """One angle in rad wrapped to (-pi, pi], without numpy's per-call cost."""
-    return math.pi - math.fmod(math.fmod(math.pi - angle, 2.0 * math.pi) + 2.0 * math.pi, 2.0 * math.pi)
+    wrapped = math.pi - math.fmod(math.fmod(math.pi - angle, 2.0 * math.pi) + 2.0 * math.pi, 2.0 * math.pi)
+    return math.pi if wrapped <= -math.pi else wrapped
 
 
 def yaw_from_quaternion(x: float, y: float, z: float, w: float) -> float:

@@ -1,0 +1,51 @@
+# FADM: `make demo` runs the paper's experiment in simulation; `make test` runs every check.
+# Both work from a fresh clone: they create .venv, install the pinned dependencies and build
+# the colcon workspace, each step only when its inputs changed.
+
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+WS := ros2_ws
+PACKAGES := fadm_control fadm_sim fadm_drivers
+PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/package.xml $(p)/setup.py $(p)/setup.cfg)
+SOURCES := $(PACKAGES) tests bench
+RUN := . ./env.sh &&
+
+.PHONY: all demo test lint typecheck unit build bench clean
+
+all: build
+
+$(BIN)/activate:
+	$(PYTHON) -m venv $(VENV)
+
+$(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
+	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.in -c constraints.txt
+	touch $@
+
+# --symlink-install: Python sources are linked, so editing them needs no rebuild; only the
+# package metadata (entry points, data files) does.
+$(WS)/install/.built: $(VENV)/.deps $(PACKAGE_FILES) config/fadm.yaml
+	cd $(WS) && ../$(BIN)/colcon --log-base log build --symlink-install --base-paths src \
+		--event-handlers console_start_end-
+	@$(BIN)/python tools/check_workspace.py $(WS) $(PACKAGES)
+	touch $@
+
+build: $(WS)/install/.built
+
+lint: $(VENV)/.deps
+	$(BIN)/ruff check $(SOURCES) tools
+	$(BIN)/ruff format --check $(SOURCES) tools
+
+typecheck: $(VENV)/.deps
+	$(BIN)/mypy $(SOURCES) tools
+
+unit: build
+	$(RUN) python -m pytest -q
+
+test: lint typecheck unit
+
+demo: build
+	$(RUN) python -m fadm_sim.experiment
+
+clean:
+	rm -rf $(WS)/build $(WS)/install $(WS)/log

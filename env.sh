@@ -1,0 +1,18 @@
+# source env.sh: this shell joins the FADM environment (the .venv and the built ros2_ws),
+# so the executables under ros2_ws/install/<package>/lib/<package>/ run; `make build` first.
+_fadm_root="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")" && pwd)"
+if [ ! -f "$_fadm_root/.venv/bin/activate" ] || [ ! -f "$_fadm_root/ros2_ws/install/local_setup.sh" ]; then
+    echo "env.sh: run 'make build' in $_fadm_root first" >&2
+    return 1 2>/dev/null || exit 1
+fi
+# shellcheck disable=SC1091
+. "$_fadm_root/.venv/bin/activate"
+COLCON_CURRENT_PREFIX="$_fadm_root/ros2_ws/install"
+# shellcheck disable=SC1091
+. "$_fadm_root/ros2_ws/install/local_setup.sh"
+unset COLCON_CURRENT_PREFIX
+export FADM_ROOT="$_fadm_root"
+# Simulation stays on this machine unless the user says otherwise: two users on one network
+# must not drive each other's tables.
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+unset _fadm_root

@@ -1,0 +1,192 @@
+"""Start and stop a graph of FADM executables as separate processes (no rclpy; no ros2 launch needed).
+
+Used by the demo, the bring-up command and the tests. Each process is started as
+`<prefix>/lib/<package>/<executable> --ros-args --params-file <file> -p <node>:<name>:=<value>`,
+exactly as `ros2 run` would, in its own session so that it and its children can be ended
+together; every process is ended when the graph stops, even after a failure.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+from fadm_control.config import default_config_path
+
+_domain_counter = itertools.count()
+
+
+def find_executable(package: str, executable: str) -> Path:
+    """`<prefix>/lib/<package>/<executable>` on AMENT_PREFIX_PATH, as `ros2 run` finds it."""
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        candidate = Path(prefix) / "lib" / package / executable
+        if prefix and candidate.is_file() and os.access(candidate, os.X_OK):
+            return candidate
+    raise FileNotFoundError(
+        f"executable {executable!r} of package {package!r} not found on AMENT_PREFIX_PATH; "
+        "run 'make build' and 'source env.sh'"
+    )
+
+
+def parameter_text(value: Any) -> str:
+    """A parameter value as `-p name:=value` wants it (YAML)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(parameter_text(v) for v in value) + "]"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def isolated_environment(domain_id: int | None = None) -> dict[str, str]:
+    """The current environment with a ROS domain of its own and discovery kept to this machine."""
+    env = dict(os.environ)
+    if domain_id is None:
+        domain_id = (os.getpid() + next(_domain_counter)) % 100 + 1
+    env["ROS_DOMAIN_ID"] = str(domain_id)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("ROS_STATIC_PEERS", None)
+    env["PYTHONUNBUFFERED"] = "1"
+    env["RCUTILS_COLORIZED_OUTPUT"] = "0"
+    return env
+
+
+@dataclass
+class NodeSpec:
+    """One executable of the graph, its parameters file and the values overridden on top of it."""
+
+    package: str
+    executable: str
+    overrides: Mapping[str, Any] = field(default_factory=dict)
+    params_file: Path | None = None
+    extra_args: tuple[str, ...] = ()
+
+    @property
+    def node_name(self) -> str:
+        return self.executable
+
+    def command(self) -> list[str]:
+        params_file = self.params_file or default_config_path()
+        args = [str(find_executable(self.package, self.executable)), *self.extra_args]
+        args += ["--ros-args", "--params-file", str(params_file)]
+        for name, value in self.overrides.items():
+            # Qualified by the node name: a bare `-p name:=value` loses to the file's node section.
+            args += ["-p", f"{self.node_name}:{name}:={parameter_text(value)}"]
+        return args
+
+
+class RunningNode:
+    """A started executable: its process, and the last lines it printed."""
+
+    def __init__(
+        self, spec: NodeSpec, env: Mapping[str, str], echo: TextIO | None, log: TextIO | None
+    ) -> None:
+        self.spec = spec
+        self.name = spec.node_name
+        self.lines: deque[str] = deque(maxlen=400)
+        self.process = subprocess.Popen(
+            spec.command(),
+            env=dict(env),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            bufsize=1,
+            start_new_session=True,
+        )
+        self._reader = threading.Thread(target=self._forward, args=(echo, log), daemon=True)
+        self._reader.start()
+
+    def _forward(self, echo: TextIO | None, log: TextIO | None) -> None:
+        assert self.process.stdout is not None
+        for line in self.process.stdout:
+            text = f"[{self.name}] {line.rstrip()}"
+            self.lines.append(text)
+            for stream in (echo, log):
+                if stream is not None:
+                    stream.write(text + "\n")
+                    stream.flush()
+
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def signal(self, signum: int) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.process.pid, signum)
+
+    def stop(self, timeout: float) -> int:
+        """SIGINT, then SIGKILL after `timeout` s; the exit status."""
+        if self.process.poll() is None:
+            self.signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.process.wait()
+        self.signal(signal.SIGKILL)  # anything the node itself started
+        self._reader.join(timeout=2.0)
+        return self.process.returncode
+
+
+class Graph:
+    """Processes started together and ended together (a context manager)."""
+
+    def __init__(
+        self,
+        env: Mapping[str, str] | None = None,
+        echo: TextIO | None = None,
+        log_path: Path | None = None,
+    ) -> None:
+        self.env = dict(env) if env is not None else isolated_environment()
+        self.echo = echo
+        self._log = log_path.open("a") if log_path is not None else None
+        self.nodes: dict[str, RunningNode] = {}
+
+    def start(self, spec: NodeSpec) -> RunningNode:
+        if spec.node_name in self.nodes and self.nodes[spec.node_name].process.poll() is None:
+            raise RuntimeError(f"{spec.node_name} is already running")
+        node = RunningNode(spec, self.env, self.echo, self._log)
+        self.nodes[spec.node_name] = node
+        return node
+
+    def dead(self) -> list[RunningNode]:
+        """Nodes that have exited."""
+        return [node for node in self.nodes.values() if node.process.poll() is not None]
+
+    def stop(self, timeout: float = 5.0) -> dict[str, int]:
+        """End every process (the newest first); the exit status of each."""
+        statuses = {name: node.stop(timeout) for name, node in reversed(list(self.nodes.items()))}
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+        return statuses
+
+    def output(self) -> str:
+        return "\n".join(node.output() for node in self.nodes.values())
+
+    def __enter__(self) -> Graph:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def wait_for(condition: Any, timeout: float, period: float = 0.02) -> bool:
+    """Poll `condition()` until it is true or `timeout` s of wall time passed."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(period)
+    return bool(condition())

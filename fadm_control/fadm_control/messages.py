@@ -1,0 +1,180 @@
+"""Conversions between FADM's arrays and ROS messages, shared by every node (no rclpy, only message types).
+
+Per-cell joints are `cell_<k>_steer` and `cell_<k>_wheel`, interleaved in that order. Arrays
+are handed to messages as `array.array('d')`, which the generated setters take without a
+per-element check: that is what keeps 10,000-cell messages cheap.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped
+from numpy.typing import NDArray
+from sensor_msgs.msg import JointState
+
+from fadm_control.se2 import quaternion_from_yaw, yaw_from_quaternion
+
+FRAME = "table"
+FloatArray = NDArray[np.float64]
+
+
+def stamp_to_seconds(stamp: TimeMsg) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+def seconds_to_stamp(seconds: float) -> TimeMsg:
+    nanoseconds = round(seconds * 1e9)
+    return TimeMsg(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def pose_from_msg(msg: PoseStamped) -> tuple[float, float, float]:
+    """(x, y, yaw) of a PoseStamped; raises ValueError for a frame other than `table` (or empty)
+    or a quaternion that is zero or not finite."""
+    if msg.header.frame_id not in ("", FRAME):
+        raise ValueError(f"frame {msg.header.frame_id!r} is not {FRAME!r} (no tf lookup is done)")
+    q = msg.pose.orientation
+    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    if not math.isfinite(norm) or norm < 1e-6:
+        raise ValueError(f"orientation quaternion ({q.x}, {q.y}, {q.z}, {q.w}) is not a rotation")
+    p = msg.pose.position
+    return p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)
+
+
+def pose_to_msg(pose: tuple[float, float, float] | FloatArray, stamp: TimeMsg) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = FRAME
+    msg.pose.position.x = float(pose[0])
+    msg.pose.position.y = float(pose[1])
+    qx, qy, qz, qw = quaternion_from_yaw(float(pose[2]))
+    msg.pose.orientation.x, msg.pose.orientation.y = qx, qy
+    msg.pose.orientation.z, msg.pose.orientation.w = qz, qw
+    return msg
+
+
+def _doubles(values: FloatArray) -> array.array[float]:
+    packed = array.array("d")
+    packed.frombytes(np.ascontiguousarray(values, dtype=np.float64).tobytes())
+    return packed
+
+
+def _interleave(steer: FloatArray, wheel: FloatArray) -> FloatArray:
+    both = np.empty(2 * steer.size)
+    both[0::2] = steer
+    both[1::2] = wheel
+    return both
+
+
+class JointCodec:
+    """Packs and unpacks `cell_commands` and `cell_states` for a fixed set of cells."""
+
+    def __init__(self, count: int) -> None:
+        self.count = count
+        self.names = [f"cell_{k}_{joint}" for k in range(count) for joint in ("steer", "wheel")]
+        self._index = {name: i for i, name in enumerate(self.names)}
+        self._nan = np.full(count, np.nan)
+
+    def commands(self, stamp: TimeMsg, steer_angle: FloatArray, wheel_rate: FloatArray) -> JointState:
+        """`cell_commands`: steer position (rad) and wheel velocity (rad/s) set, the rest NaN."""
+        msg = JointState()
+        msg.header.stamp = stamp
+        msg.name = self.names
+        msg.position = _doubles(_interleave(steer_angle, self._nan))
+        msg.velocity = _doubles(_interleave(self._nan, wheel_rate))
+        return msg
+
+    def states(
+        self,
+        stamp: TimeMsg,
+        steer_angle: FloatArray,
+        steer_rate: FloatArray,
+        wheel_angle: FloatArray,
+        wheel_rate: FloatArray,
+        cells: NDArray[np.intp] | None = None,
+    ) -> JointState:
+        """`cell_states` for all cells, or for the listed `cells` only (the arrays then hold just those)."""
+        msg = JointState()
+        msg.header.stamp = stamp
+        if cells is None:
+            msg.name = self.names
+        else:
+            msg.name = [self.names[2 * k + j] for k in cells for j in (0, 1)]
+        msg.position = _doubles(_interleave(steer_angle, wheel_angle))
+        msg.velocity = _doubles(_interleave(steer_rate, wheel_rate))
+        return msg
+
+    def unpack(
+        self, msg: JointState
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+        """Per-cell (steer position, steer velocity, wheel position, wheel velocity, present) from a message.
+
+        Raises ValueError for unknown or repeated names and for arrays whose length is neither
+        zero nor that of `name`. Cells the message does not mention are NaN and not present.
+        """
+        names = msg.name
+        n_names = len(names)
+        columns = []
+        for field in ("position", "velocity"):
+            values = getattr(msg, field)
+            if len(values) not in (0, n_names):
+                raise ValueError(f"{field} has {len(values)} entries for {n_names} names")
+            columns.append(
+                np.frombuffer(values, dtype=np.float64) if len(values) else np.full(n_names, np.nan)
+            )
+        if names == self.names:
+            position, velocity = columns
+            present = np.ones(self.count, dtype=bool)
+            return position[0::2], velocity[0::2], position[1::2], velocity[1::2], present
+        slots = np.empty(n_names, dtype=np.intp)
+        for i, name in enumerate(names):
+            slot = self._index.get(name)
+            if slot is None:
+                raise ValueError(f"unknown joint name {name!r}")
+            slots[i] = slot
+        if np.unique(slots).size != n_names:
+            raise ValueError("repeated joint names")
+        position = np.full(2 * self.count, np.nan)
+        velocity = np.full(2 * self.count, np.nan)
+        position[slots] = columns[0]
+        velocity[slots] = columns[1]
+        present = np.zeros(2 * self.count, dtype=bool)
+        present[slots] = True
+        return (
+            position[0::2],
+            velocity[0::2],
+            position[1::2],
+            velocity[1::2],
+            present[0::2] | present[1::2],
+        )
+
+
+@dataclass(frozen=True)
+class Health:
+    """One line of `/diagnostics`: level (DiagnosticStatus.OK, WARN, ERROR, STALE), message, values."""
+
+    level: bytes
+    message: str
+    values: dict[str, str]
+
+
+def diagnostics(stamp: TimeMsg, statuses: dict[str, Health], hardware_id: str = "") -> DiagnosticArray:
+    """A DiagnosticArray with one DiagnosticStatus per entry of `statuses` (name -> health)."""
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    msg.status = [
+        DiagnosticStatus(
+            level=health.level,
+            name=name,
+            message=health.message,
+            hardware_id=hardware_id,
+            values=[KeyValue(key=key, value=value) for key, value in health.values.items()],
+        )
+        for name, health in statuses.items()
+    ]
+    return msg

@@ -1,0 +1,128 @@
+"""ROS plumbing every FADM node shares: parameters from `config/fadm.yaml`, validation, a clean life cycle."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar, cast
+
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
+
+from fadm_control.config import ConfigError, node_defaults
+
+Config = TypeVar("Config")
+
+OPTIONAL_ARRAYS = ("cell_x", "cell_y", "object.vertices_x", "object.vertices_y")
+
+
+def declare_parameters(node: Node, extra_optional: Sequence[str] = ()) -> None:
+    """Declare every parameter `config/fadm.yaml` gives this node, with the file's values as defaults.
+
+    The arrays that may stay unset (`cell_x`, ...) are declared without a value; a parameters
+    file or `-p` on the command line sets them.
+    """
+    defaults = node_defaults(node.get_name())
+    for name, value in defaults.items():
+        node.declare_parameter(name, value)
+    for name in (*OPTIONAL_ARRAYS, *extra_optional):
+        if name not in defaults:
+            node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY)
+
+
+def parameter_values(node: Node, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
+    """The node's parameters as a flat mapping, with `changes` applied on top; unset ones omitted."""
+    # rclpy annotates this as returning values; it returns Parameter objects, unset ones included.
+    declared = cast(dict[str, Parameter], node.get_parameters_by_prefix(""))
+    values = {name: param.value for name, param in declared.items() if param.type_ != Parameter.Type.NOT_SET}
+    for param in changes:
+        if param.type_ == Parameter.Type.NOT_SET:
+            values.pop(param.name, None)
+        else:
+            values[param.name] = param.value
+    return values
+
+
+def load_config(
+    node: Node, build: Callable[[dict[str, Any]], Config], apply: Callable[[Config], None]
+) -> Config:
+    """Build the node's typed config now, and on every later change.
+
+    A change that `build` refuses (ConfigError) is refused as a whole, with its reason, so
+    `ros2 param set controller k1 -1` fails and the node keeps its old values.
+    """
+    config = build(parameter_values(node))
+    proposed: dict[str, Config] = {}
+
+    def check(params: list[Parameter]) -> SetParametersResult:
+        try:
+            proposed["config"] = build(parameter_values(node, params))
+        except (ConfigError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def commit(_: list[Parameter]) -> None:
+        if "config" in proposed:
+            apply(proposed.pop("config"))
+
+    node.add_on_set_parameters_callback(check)
+    node.add_post_set_parameters_callback(commit)
+    return config
+
+
+def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
+    """Init rclpy, spin the node until SIGINT or SIGTERM, then let it stop safely and exit.
+
+    rclpy's own signal handlers shut the context down at once, leaving no chance to publish a
+    last stop command; here a signal only ends the spin loop, then `node.on_shutdown()` runs.
+    A configuration error ends the process with status 2 and the reason on stderr.
+    """
+    rclpy.init(
+        args=list(args) if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO
+    )
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    node: Node | None = None
+    try:
+        node = make_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
+    except ConfigError as exc:
+        print(f"configuration error: {exc}", file=sys.stderr)
+        return 2
+    except ExternalShutdownException:
+        pass
+    finally:
+        if node is not None:
+            shutdown = getattr(node, "on_shutdown", None)
+            if shutdown is not None and rclpy.ok():
+                shutdown()
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+# The contract's QoS: state streams are published reliable and read best effort, so a reader
+# matches any publisher; goals are read as RViz's "2D Goal Pose" sends them.
+STREAM_PUBLISH_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+STREAM_SUBSCRIBE_QOS = qos_profile_sensor_data
+GOAL_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+LATCHED_QOS = QoSProfile(
+    depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+
+
+def now_seconds(node: Node) -> float:
+    """The node's clock (sim time under `use_sim_time`) in seconds."""
+    return node.get_clock().now().nanoseconds * 1e-9
