@@ -88,7 +88,8 @@ def node_defaults(node_name: str) -> dict[str, Any]:
     return read_params_file(default_config_path(), node_name)
 
 
-def _number(params: Params, name: str, *, positive: bool = False, minimum: float | None = None) -> float:
+def number(params: Params, name: str, *, positive: bool = False, minimum: float | None = None) -> float:
+    """A finite float parameter (ints are taken), optionally > 0 or >= `minimum`."""
     if name not in params:
         raise ConfigError(f"missing parameter {name!r}")
     value = params[name]
@@ -104,7 +105,7 @@ def _number(params: Params, name: str, *, positive: bool = False, minimum: float
     return value
 
 
-def _integer(params: Params, name: str, *, minimum: int) -> int:
+def integer(params: Params, name: str, *, minimum: int) -> int:
     if name not in params:
         raise ConfigError(f"missing parameter {name!r}")
     value = params[name]
@@ -115,7 +116,7 @@ def _integer(params: Params, name: str, *, minimum: int) -> int:
     return value
 
 
-def _array(params: Params, name: str) -> np.ndarray | None:
+def number_array(params: Params, name: str) -> np.ndarray | None:
     value = params.get(name)
     if value is None or (isinstance(value, list | tuple) and len(value) == 0):
         return None
@@ -129,7 +130,14 @@ def _array(params: Params, name: str) -> np.ndarray | None:
     return array
 
 
-def _choice(params: Params, name: str, choices: tuple[str, ...]) -> str:
+def boolean(params: Params, name: str) -> bool:
+    value = params.get(name)
+    if not isinstance(value, bool):
+        raise ConfigError(f"parameter {name!r} must be true or false, got {value!r}")
+    return value
+
+
+def choice(params: Params, name: str, choices: tuple[str, ...]) -> str:
     value = params.get(name)
     if value not in choices:
         raise ConfigError(f"parameter {name!r} must be one of {', '.join(choices)}; got {value!r}")
@@ -166,12 +174,12 @@ class CellLayout:
 
     @classmethod
     def from_params(cls, params: Params) -> CellLayout:
-        cell_x, cell_y = _array(params, "cell_x"), _array(params, "cell_y")
+        cell_x, cell_y = number_array(params, "cell_x"), number_array(params, "cell_y")
         if cell_x is None and cell_y is None:
             return cls.grid(
-                _integer(params, "grid.rows", minimum=1),
-                _integer(params, "grid.cols", minimum=1),
-                _number(params, "grid.spacing", positive=True),
+                integer(params, "grid.rows", minimum=1),
+                integer(params, "grid.cols", minimum=1),
+                number(params, "grid.spacing", positive=True),
             )
         if cell_x is None or cell_y is None or cell_x.size != cell_y.size:
             raise ConfigError("parameters 'cell_x' and 'cell_y' must be set together, of equal length")
@@ -193,11 +201,11 @@ class ObjectSpec:
 
     @classmethod
     def from_params(cls, params: Params) -> ObjectSpec:
-        mass = _number(params, "object.mass", positive=True)
-        vx, vy = _array(params, "object.vertices_x"), _array(params, "object.vertices_y")
+        mass = number(params, "object.mass", positive=True)
+        vx, vy = number_array(params, "object.vertices_x"), number_array(params, "object.vertices_y")
         if vx is None and vy is None:
-            half_l = _number(params, "object.length", positive=True) / 2.0
-            half_w = _number(params, "object.width", positive=True) / 2.0
+            half_l = number(params, "object.length", positive=True) / 2.0
+            half_w = number(params, "object.width", positive=True) / 2.0
             vertices = np.array([[half_l, half_w], [-half_l, half_w], [-half_l, -half_w], [half_l, -half_w]])
             return cls(vertices, mass)
         if vx is None or vy is None or vx.size != vy.size or vx.size < 3:
@@ -226,9 +234,9 @@ class ActuatorLimits:
     @classmethod
     def from_params(cls, params: Params) -> ActuatorLimits:
         return cls(
-            steer_rate_max=_number(params, "actuator.steer_rate_max", positive=True),
-            wheel_accel_max=_number(params, "actuator.wheel_accel_max", positive=True),
-            wheel_rate_max=_number(params, "actuator.wheel_rate_max", positive=True),
+            steer_rate_max=number(params, "actuator.steer_rate_max", positive=True),
+            wheel_accel_max=number(params, "actuator.wheel_accel_max", positive=True),
+            wheel_rate_max=number(params, "actuator.wheel_rate_max", positive=True),
         )
 
 
@@ -245,7 +253,7 @@ class SharedConfig:
     def from_params(cls, params: Params) -> SharedConfig:
         return cls(
             layout=CellLayout.from_params(params),
-            wheel_radius=_number(params, "wheel_radius", positive=True),
+            wheel_radius=number(params, "wheel_radius", positive=True),
             object=ObjectSpec.from_params(params),
             limits=ActuatorLimits.from_params(params),
         )
@@ -275,16 +283,16 @@ class ControllerConfig:
         shared = SharedConfig.from_params(params)
         config = cls(
             shared=shared,
-            law=_choice(params, "law", LAWS),
-            k1=_number(params, "k1", positive=True),
-            k2=_number(params, "k2", positive=True),
-            k3=_number(params, "k3", positive=True),
-            rate_hz=_number(params, "rate_hz", positive=True),
-            pose_timeout=_number(params, "pose_timeout", positive=True),
-            max_wheel_speed=_number(params, "max_wheel_speed", positive=True),
-            steer_hold_speed=_number(params, "steer_hold_speed", minimum=0.0),
-            goal_tolerance_xy=_number(params, "goal_tolerance_xy", positive=True),
-            goal_tolerance_yaw=_number(params, "goal_tolerance_yaw", positive=True),
+            law=choice(params, "law", LAWS),
+            k1=number(params, "k1", positive=True),
+            k2=number(params, "k2", positive=True),
+            k3=number(params, "k3", positive=True),
+            rate_hz=number(params, "rate_hz", positive=True),
+            pose_timeout=number(params, "pose_timeout", positive=True),
+            max_wheel_speed=number(params, "max_wheel_speed", positive=True),
+            steer_hold_speed=number(params, "steer_hold_speed", minimum=0.0),
+            goal_tolerance_xy=number(params, "goal_tolerance_xy", positive=True),
+            goal_tolerance_yaw=number(params, "goal_tolerance_yaw", positive=True),
         )
         rim_limit = shared.limits.wheel_rate_max * shared.wheel_radius
         if config.max_wheel_speed > rim_limit + 1e-12:

@@ -16,7 +16,7 @@ import subprocess
 import threading
 import time
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -24,6 +24,10 @@ from typing import Any, TextIO
 from fadm_control.config import default_config_path
 
 _domain_counter = itertools.count()
+
+
+class GraphError(RuntimeError):
+    """A node of the graph died, or what was awaited did not come."""
 
 
 def find_executable(package: str, executable: str) -> Path:
@@ -175,18 +179,20 @@ class Graph:
     def output(self) -> str:
         return "\n".join(node.output() for node in self.nodes.values())
 
+    def wait(self, condition: Callable[[], bool], timeout: float, what: str) -> None:
+        """Wait for `condition`; GraphError naming `what` when it does not come or a node dies."""
+        deadline = time.monotonic() + timeout
+        while not condition():
+            dead = self.dead()
+            if dead:
+                names = ", ".join(f"{n.name} (exit {n.process.returncode})" for n in dead)
+                raise GraphError(f"{names} died while waiting for {what}\n{self.output()}")
+            if time.monotonic() > deadline:
+                raise GraphError(f"timed out after {timeout:g} s waiting for {what}\n{self.output()}")
+            time.sleep(0.01)
+
     def __enter__(self) -> Graph:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
-
-
-def wait_for(condition: Any, timeout: float, period: float = 0.02) -> bool:
-    """Poll `condition()` until it is true or `timeout` s of wall time passed."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(period)
-    return bool(condition())

@@ -82,6 +82,7 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
 
     rclpy's own signal handlers shut the context down at once, leaving no chance to publish a
     last stop command; here a signal only ends the spin loop, then `node.on_shutdown()` runs.
+    A node that owns time (the sim) brings its own `loop(executor, stop)` instead of timers.
     A configuration error ends the process with status 2 and the reason on stderr.
     """
     rclpy.init(
@@ -95,6 +96,9 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
         node = make_node()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        loop = getattr(node, "loop", None)
+        if loop is not None:
+            loop(executor, stop)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except ConfigError as exc:

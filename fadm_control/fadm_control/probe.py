@@ -1,0 +1,81 @@
+"""An in-process observer node for tools and tests: records topics, publishes goals and poses.
+
+It runs in a context of its own (its own ROS domain if asked), spun in a background thread,
+so a script can wait on what arrives without writing an executor loop.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+
+@dataclass
+class Inbox:
+    """Messages received on one topic, with their wall receipt times (time.monotonic)."""
+
+    messages: list[Any] = field(default_factory=list)
+    received: list[float] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def add(self, msg: Any) -> None:
+        with self.lock:
+            self.messages.append(msg)
+            self.received.append(time.monotonic())
+
+    def last(self) -> Any:
+        with self.lock:
+            return self.messages[-1] if self.messages else None
+
+    def snapshot(self) -> list[Any]:
+        with self.lock:
+            return list(self.messages)
+
+    def clear(self) -> None:
+        with self.lock:
+            self.messages.clear()
+            self.received.clear()
+
+    def __len__(self) -> int:
+        return len(self.messages)
+
+
+class Probe:
+    """The test's own node in the graph's domain, spun in a background thread."""
+
+    def __init__(self, domain_id: int, name: str = "probe") -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._running = True
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self._running and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def subscribe(self, msg_type: Any, topic: str, qos: QoSProfile | int = 10) -> Inbox:
+        inbox = Inbox()
+        self.node.create_subscription(msg_type, topic, inbox.add, qos)
+        return inbox
+
+    def publisher(self, msg_type: Any, topic: str, qos: QoSProfile | int = 10) -> Any:
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=5.0)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
