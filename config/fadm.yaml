@@ -42,6 +42,7 @@ sim:
     lockstep: true                  # wait for the controller's answer to each pose (deterministic)
     lockstep_timeout: 2.0           # s of wall time to wait for that answer before going on
     real_time_factor: 0.0           # 0: as fast as possible; 1: paced to the wall clock
+    start_paused: false             # wait for sim/pause false before the clock starts
     command_timeout: 0.2            # s, wheels stop when no valid command came for this long
     pose_rate_hz: 50.0              # camera frame rate
     pose_latency: 0.02              # s, exposure to publication

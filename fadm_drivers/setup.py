@@ -14,7 +14,7 @@ setup(
     zip_safe=True,
     maintainer="FADM developers",
     maintainer_email="fadm@example.com",
-    description="FADM serial driver for the cell motor boards, their wire protocol, and a board emulator on a pseudo-terminal.",
+    description="FADM serial driver for the cell boards, their wire protocol, and a board emulator",
     license="Apache-2.0",
     entry_points={
         "console_scripts": [],

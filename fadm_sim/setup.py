@@ -14,9 +14,11 @@ setup(
     zip_safe=True,
     maintainer="FADM developers",
     maintainer_email="fadm@example.com",
-    description="FADM kinematic simulator: rigid object on frictional wheel contacts moved by the power dissipation principle, cell actuator and camera models, with the same topic interface as the serial driver.",
+    description="FADM kinematic simulator: power-dissipation contact mechanics, actuators, camera",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "sim = fadm_sim.sim_node:main",
+        ],
     },
 )

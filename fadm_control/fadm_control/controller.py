@@ -16,6 +16,8 @@ from fadm_control.config import ControllerConfig
 from fadm_control.law import CellCommands, Gains, actuator_commands, cell_velocities, pose_error
 
 Pose = tuple[float, float, float]
+# Once the goal is reached, it stays reached until the error exceeds this many tolerances.
+REACHED_HYSTERESIS = 2.0
 
 
 @dataclass(frozen=True)
@@ -43,6 +45,7 @@ class Controller:
         self._goal: Pose | None = None
         self._goal_from_operator = False
         self._pose_fault = "no pose received yet"
+        self._reached = False
 
     @property
     def goal(self) -> Pose | None:
@@ -71,6 +74,7 @@ class Controller:
             )
         self._goal = goal
         self._goal_from_operator = True
+        self._reached = False
         return None
 
     def set_pose(self, pose: Pose, stamp: float, now: float) -> str | None:
@@ -100,6 +104,7 @@ class Controller:
         age = now - self._pose_stamp if pose is not None else None
         error = pose_error(pose, goal) if pose is not None and goal is not None else None
         reached = error is not None and self._goal_from_operator and self._within_tolerance(error)
+        self._reached = reached
         if pose is None or goal is None:
             return self._stop(self._pose_fault, error, reached, age)
         if age is not None and age > self.config.pose_timeout:
@@ -132,9 +137,11 @@ class Controller:
         return Decision(commands, True, reason, error, reached, age)
 
     def _within_tolerance(self, error: Pose) -> bool:
+        """Within tolerance; once reached, within twice the tolerance, so noise does not flap it."""
+        widen = REACHED_HYSTERESIS if self._reached else 1.0
         return (
-            math.hypot(error[0], error[1]) <= self.config.goal_tolerance_xy
-            and abs(error[2]) <= self.config.goal_tolerance_yaw
+            math.hypot(error[0], error[1]) <= widen * self.config.goal_tolerance_xy
+            and abs(error[2]) <= widen * self.config.goal_tolerance_yaw
         )
 
     def _stop(self, reason: str, error: Pose | None, reached: bool, age: float | None) -> Decision:

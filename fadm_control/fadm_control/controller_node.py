@@ -1,13 +1,16 @@
 """`controller`: pose estimate + goal in, per-cell steering angles and wheel rates out.
 
 Subscribes `object_pose` (best effort) and `goal_pose` (reliable, depth 5, as RViz sends it);
-publishes `cell_commands` on every pose and at `rate_hz`, stamped with the stamp of the pose
-they come from; `~/tracking_error` (Vector3Stamped: x, y in m, z = yaw in rad, pose - goal),
-`~/goal_reached` (Bool, latched), `/diagnostics` once a second and on every change of state.
+publishes `cell_commands` on every pose and, when poses come slower, at `rate_hz`, stamped
+with the stamp of the pose they come from; `~/tracking_error` (Vector3Stamped: x, y in m,
+z = yaw in rad, pose - goal),
+`~/goal_reached` (Bool, latched), `~/goal` (PoseStamped, latched: the goal in force),
+`/diagnostics` once a second and on every change of state.
 """
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 
 from builtin_interfaces.msg import Time as TimeMsg
@@ -19,7 +22,14 @@ from std_msgs.msg import Bool
 
 from fadm_control.config import ControllerConfig
 from fadm_control.controller import Controller, Decision
-from fadm_control.messages import Health, JointCodec, diagnostics, pose_from_msg, stamp_to_seconds
+from fadm_control.messages import (
+    Health,
+    JointCodec,
+    diagnostics,
+    pose_from_msg,
+    pose_to_msg,
+    stamp_to_seconds,
+)
 from fadm_control.node_runtime import (
     GOAL_QOS,
     LATCHED_QOS,
@@ -45,10 +55,12 @@ class ControllerNode(Node):
         self._commands = self.create_publisher(JointState, "cell_commands", STREAM_PUBLISH_QOS)
         self._tracking_error = self.create_publisher(Vector3Stamped, "~/tracking_error", STREAM_PUBLISH_QOS)
         self._goal_reached = self.create_publisher(Bool, "~/goal_reached", LATCHED_QOS)
+        self._active_goal = self.create_publisher(PoseStamped, "~/goal", LATCHED_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_subscription(PoseStamped, "object_pose", self._on_pose, STREAM_SUBSCRIBE_QOS)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, GOAL_QOS)
-        self._timer = self.create_timer(1.0 / config.rate_hz, self._publish)
+        self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
+        self._last_publish = -math.inf
         self.create_timer(1.0, self._publish_diagnostics)
         self.get_logger().info(
             f"{config.shared.layout.count} cells, law {config.law}, "
@@ -60,7 +72,7 @@ class ControllerNode(Node):
         self._controller.reconfigure(config)
         if rate_changed:
             self.destroy_timer(self._timer)
-            self._timer = self.create_timer(1.0 / config.rate_hz, self._publish)
+            self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
         self.get_logger().info(
             f"parameters changed: law {config.law}, k = ({config.k1:g}, {config.k2:g}, {config.k3:g})"
         )
@@ -91,11 +103,21 @@ class ControllerNode(Node):
         if reason is not None:
             self._reject("goal", f"{reason}; keeping the previous goal {self._controller.goal}")
             return
-        self.get_logger().info(f"new goal {tuple(round(v, 4) for v in self._controller.goal or ())}")
+        goal = self._controller.goal
+        assert goal is not None
+        self.get_logger().info(f"new goal {tuple(round(v, 4) for v in goal)}")
+        self._active_goal.publish(pose_to_msg(goal, msg.header.stamp))
         self._publish()
 
+    def _on_timer(self) -> None:
+        # The timer only fills gaps: a pose that arrived within the last period was answered already.
+        if now_seconds(self) - self._last_publish >= 0.5 / self._controller.config.rate_hz:
+            self._publish()
+
     def _publish(self) -> None:
-        decision = self._controller.update(now_seconds(self))
+        now = now_seconds(self)
+        self._last_publish = now
+        decision = self._controller.update(now)
         stamp = self._pose_stamp if self._pose_stamp is not None else self.get_clock().now().to_msg()
         commands = decision.commands
         self._commands.publish(self._codec.commands(stamp, commands.steer_angle, commands.wheel_rate))

@@ -629,7 +629,7 @@ class FrameError:
 
 
 class FrameDecoder:
-    """Bytes in, CRC-valid packets out; never raises on any input, buffers at most MAX_FRAME bytes.
+    """Bytes in, CRC-valid packets out; never raises on any input, buffers less than MAX_FRAME bytes.
 
     Counters: `frames` (valid packets), `crc_errors` (well-formed COBS, wrong CRC) and
     `resyncs` (bytes dropped for any other reason: invalid COBS, too short, overlong, or a
@@ -693,7 +693,7 @@ class FrameDecoder:
         if self._overrun:
             self.discarded_bytes += len(chunk)
             return
-        if len(self._buffer) + len(chunk) > MAX_FRAME:
+        if len(self._buffer) + len(chunk) > MAX_FRAME - 1:  # longer than any frame without its 0x00
             self._buffer += chunk
             self._discard(events, "overrun")
             self._overrun = True

@@ -73,20 +73,22 @@ class Footprint:
             raise ValueError("vertices must form a convex polygon, counter-clockwise")
         self.vertices = corners
         # For a counter-clockwise polygon the outward normal of edge e is (e_y, -e_x).
-        self._normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-        self._offsets = np.einsum("ij,ij->i", self._normals, corners)
+        normals = np.column_stack([edges[:, 1], -edges[:, 0]])
+        # Plain floats: a footprint has a handful of edges, and posing them is scalar work.
+        self._normals: list[tuple[float, float]] = [(float(nx), float(ny)) for nx, ny in normals]
+        self._offsets: list[float] = np.einsum("ij,ij->i", normals, corners).tolist()
 
     def covers(self, points: NDArray, pose: NDArray) -> NDArray[np.bool_]:
         """(n,) bool: which of `points` ((n, 2), m, `table`) lie in the footprint posed at `pose`.
 
-        Rotating the few normals into `table` instead of every point into the body frame
+        Rotating the few edge normals into `table` instead of every point into the body frame
         keeps the per-point work to one small matrix product.
         """
-        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[2])
+        x, y, yaw = pose.tolist()
         cos, sin = math.cos(yaw), math.sin(yaw)
-        normals = self._normals @ np.array([[cos, sin], [-sin, cos]])
-        offsets = self._offsets + normals @ np.array([x, y])
-        return np.all(points @ normals.T <= offsets, axis=1)
+        normals = [(nx * cos - ny * sin, nx * sin + ny * cos) for nx, ny in self._normals]
+        offsets = [d + nx * x + ny * y for d, (nx, ny) in zip(self._offsets, normals, strict=True)]
+        return np.all(points @ np.array(normals).T <= offsets, axis=1)
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,7 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
         raise ValueError(f"centre must have shape (2,), got {com.shape}")
     if not (math.isfinite(weight) and weight > 0.0):
         raise ValueError(f"weight must be finite and > 0, got {weight!r}")
-    if not (np.all(np.isfinite(wheels)) and np.all(np.isfinite(com))):
+    if not math.isfinite(float(wheels.sum()) + float(com.sum())):
         raise ValueError("points and centre must be finite")
     count = wheels.shape[0]
     none = np.zeros(count)
@@ -119,36 +121,51 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
         return SupportForces(
             none, False, f"only {count} wheel(s) touch the object; it needs three not in a line"
         )
-    offsets = wheels - com
-    if _collinear(offsets):
+    mean = wheels.mean(axis=0)
+    centred = wheels - mean
+    moments = _second_moments(centred)
+    if _collinear(*moments):
         return SupportForces(none, False, f"the {count} wheels touching the object are collinear")
-    scale = math.sqrt(float(np.mean(np.einsum("ij,ij->i", offsets, offsets))))
-    # Columns (1, x/L, y/L) about the centre of mass: moment balance is then "columns 2, 3 sum to 0",
-    # and the scaling by the RMS distance L keeps the 3x3 systems well conditioned.
-    basis = np.column_stack([np.ones(count), offsets / scale])
-    load = np.array([weight, 0.0, 0.0])
-    coefficients = np.linalg.solve(basis.T @ basis, load)
-    plane = basis @ coefficients
-    if plane.min() >= 0.0:
-        # Every wheel pushes, so the weight is a positive mix of non-collinear wheels:
-        # the centre of mass is inside their hull and no further check is needed.
+    # Bilateral solution N_i = W/k + b X_i + c Y_i about the wheels' mean (X, Y sum to zero, so
+    # force balance fixes W/k); moment balance about the centre of mass is then the 2x2 system
+    # [[Sxx, Sxy], [Sxy, Syy]] (b, c) = W (centre - mean).
+    sxx, sxy, syy = moments
+    ex, ey = float(com[0] - mean[0]), float(com[1] - mean[1])
+    det = sxx * syy - sxy * sxy
+    b = weight * (syy * ex - sxy * ey) / det
+    c = weight * (sxx * ey - sxy * ex) / det
+    plane = centred @ np.array([b, c]) + weight / count
+    if plane.min() > EDGE_TOLERANCE * weight / count:
+        # Every wheel pushes, so the weight is a strictly positive mix of non-collinear wheels:
+        # the centre of mass is strictly inside their hull and no further check is needed.
         return SupportForces(plane, True, "")
-    outside = _outside_support(offsets, com)
+    outside = _outside_support(wheels - com, com)
     if outside:
         return SupportForces(none, False, outside)
-    forces = _unilateral(basis, load, coefficients)
+    # Newton works on (1, X/L, Y/L), L the wheels' RMS spread, to keep its 3x3 systems well scaled.
+    spread = math.sqrt((sxx + syy) / count)
+    basis = np.column_stack([np.ones(count), centred / spread])
+    load = weight * np.array([1.0, ex / spread, ey / spread])
+    forces = _unilateral(basis, load, np.array([weight / count, b * spread, c * spread]))
     if forces is None:
         return SupportForces(none, False, "the normal forces did not converge")
-    carrying = forces > 0.0
-    if np.count_nonzero(carrying) < 3 or _collinear(offsets[carrying]):
+    carrying = centred[forces > 0.0]
+    if carrying.shape[0] < 3 or _collinear(*_second_moments(carrying - carrying.mean(axis=0))):
         return SupportForces(none, False, "the wheels that would carry the object are collinear")
     return SupportForces(forces, True, "")
 
 
-def _collinear(offsets: NDArray) -> bool:
-    """Whether the points lie in a strip narrower than COLLINEAR_TOLERANCE of their extent."""
-    spread = offsets - offsets.mean(axis=0)
-    (sxx, sxy), (_, syy) = (spread.T @ spread).tolist()
+def _second_moments(centred: NDArray) -> tuple[float, float, float]:
+    """Sxx, Sxy, Syy (m^2) of points given relative to their mean."""
+    (sxx, sxy), (_, syy) = (centred.T @ centred).tolist()
+    return sxx, sxy, syy
+
+
+def _collinear(sxx: float, sxy: float, syy: float) -> bool:
+    """Whether points with these second moments (m^2, about their mean) are collinear.
+
+    That is, they lie in a strip narrower than COLLINEAR_TOLERANCE times its length.
+    """
     half_sum, half_diff = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
     return half_sum - half_diff <= COLLINEAR_TOLERANCE**2 * (half_sum + half_diff)
 
@@ -172,7 +189,12 @@ def _outside_support(offsets: NDArray, centre: NDArray) -> str:
 
 
 def _unilateral(basis: NDArray, load: NDArray, coefficients: NDArray) -> NDArray[np.float64] | None:
-    """Exact unilateral forces by Newton's method on F from the bilateral plane; None if stuck."""
+    """Exact unilateral forces by Newton's method on F from the bilateral plane; None if stuck.
+
+    The plane is basis @ coefficients; `load` is the weight times the basis at the centre of
+    mass, so that F's gradient sum max(0, plane_i) basis_i - load is the force and moment
+    imbalance.
+    """
     plane = basis @ coefficients
     for _ in range(MAX_NEWTON_STEPS):
         carrying = basis[plane > 0.0]

@@ -33,7 +33,9 @@ Degenerate cases, each with a deterministic rule:
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,8 +49,9 @@ PERTURBATION = 1e-10
 ZERO_RESIDUAL = 1e-13
 # A basic dual value may exceed its bound by this fraction before the vertex is left.
 DUAL_TOLERANCE = 1e-10
-# Gram eigenvalues below this fraction of the largest mean a direction of motion no row constrains.
-RANK_TOLERANCE = 1e-12
+# Gram eigenvalues below this fraction of the largest mean a direction of motion no row constrains:
+# rows 1e-12 as strong as the others, where rounding leaves ~1e-16 (sin(pi) is 1.2e-16).
+RANK_TOLERANCE = 1e-24
 # Breakpoints of rows whose slope along a search line is this small relative to the largest
 # are skipped: entering them would make the vertex ill-conditioned.
 PIVOT_TOLERANCE = 1e-12
@@ -65,6 +68,7 @@ class L1Solution:
     gap: float  # value minus the dual lower bound -sum u_j b_j: >= 0, ~0 at the optimum
     compatible: bool  # the rows are satisfied exactly (least-squares fast path)
     iterations: int  # simplex pivots after the first vertex
+    basis: tuple[int, ...]  # rows (indices into a) exactly satisfied at the returned vertex
 
 
 def wheel_rows(
@@ -99,15 +103,19 @@ def object_twist(
     normal_force: ArrayLike,
     mu_roll: float,
     mu_lateral: float,
+    start: Sequence[int] | None = None,
+    signs: ArrayLike | None = None,
 ) -> L1Solution:
     """The twist the power dissipation principle predicts, and the power it dissipates (W).
 
     Wheels at `points` ((k, 2), m) roll along `rolling_direction` ((k,), rad) at `rim_speed`
-    ((k,), m/s) under `normal_force` ((k,), N); the object's centre is `centre` ((2,), m).
+    ((k,), m/s) under `normal_force` ((k,), N >= 0); the object's centre is `centre` ((2,), m).
+    Rows are numbered as in `wheel_rows`; `start` and `signs` as in `weighted_l1`.
     """
     where = np.asarray(points, dtype=float)
+    force = np.asarray(normal_force, dtype=float)
     count = where.shape[0] if where.ndim == 2 else -1
-    shapes = [np.shape(v) for v in (rolling_direction, rim_speed, normal_force)]
+    shapes = [np.shape(v) for v in (rolling_direction, rim_speed, force)]
     if where.shape != (count, 2) or np.shape(centre) != (2,) or any(s != (count,) for s in shapes):
         raise ValueError(
             f"expected points (k, 2), centre (2,) and k rolling directions, rim speeds and normal "
@@ -115,79 +123,156 @@ def object_twist(
         )
     if not (mu_roll >= 0.0 and mu_lateral >= 0.0 and math.isfinite(mu_roll + mu_lateral)):
         raise ValueError(f"friction coefficients must be finite and >= 0, got {mu_roll!r}, {mu_lateral!r}")
-    force = np.asarray(normal_force, dtype=float)
+    if count and float(force.min()) < 0.0:
+        raise ValueError("normal forces must be >= 0")
     a, b = wheel_rows(where, centre, rolling_direction, rim_speed)
-    return weighted_l1(a, b, np.concatenate([mu_roll * force, mu_lateral * force]))
+    weight = np.concatenate([mu_roll * force, mu_lateral * force])
+    return _minimise(a, b, weight, start, None if signs is None else np.asarray(signs, dtype=float))
 
 
-def weighted_l1(a: ArrayLike, b: ArrayLike, w: ArrayLike) -> L1Solution:
+def weighted_l1(
+    a: ArrayLike,
+    b: ArrayLike,
+    w: ArrayLike,
+    start: Sequence[int] | None = None,
+    signs: ArrayLike | None = None,
+) -> L1Solution:
     """Exact minimiser of sum_j w_j |a_j . x - b_j| over x in R^3; see the module docstring.
 
-    `a` (m, 3), `b` (m,), `w` (m,) >= 0, all finite.
+    `a` (m, 3), `b` (m,), `w` (m,) >= 0, all finite and of physical magnitudes (products of
+    three entries must not underflow). A warm start, optional: `start` names
+    three rows of a vertex to walk from instead of the least-squares start, `signs` ((m,))
+    the signs to assume for residuals that are zero there: pass the previous answer's `basis`
+    and `dual` when the rows change little between calls. `start` is ignored unless it names
+    independent rows of non-zero weight. Without `start` the result is a function of (a, b, w).
     """
     rows = np.asarray(a, dtype=float)
     target = np.asarray(b, dtype=float)
     weight = np.asarray(w, dtype=float)
     m = target.shape[0] if target.ndim == 1 else -1
-    if rows.shape != (m, 3) or weight.shape != (m,):
+    hint = None if signs is None else np.asarray(signs, dtype=float)
+    if rows.shape != (m, 3) or weight.shape != (m,) or (hint is not None and hint.shape != (m,)):
         raise ValueError(
-            f"expected a (m, 3), b (m,), w (m,); got {rows.shape}, {target.shape}, {weight.shape}"
+            f"expected a (m, 3), b (m,), w (m,) and signs (m,); got {rows.shape}, {target.shape}, "
+            f"{weight.shape}, {None if hint is None else hint.shape}"
         )
-    if not (np.all(np.isfinite(rows)) and np.all(np.isfinite(target)) and np.all(np.isfinite(weight))):
-        raise ValueError("a, b and w must be finite")
-    if np.any(weight < 0.0):
+    if m and float(weight.min()) < 0.0:
         raise ValueError("weights must be >= 0")
+    return _minimise(rows, target, weight, start, hint)
+
+
+def _minimise(
+    a: NDArray, b: NDArray, w: NDArray, start: Sequence[int] | None, signs: NDArray | None
+) -> L1Solution:
+    # One sum finds any NaN or infinity in a, and b . w any in b or w (inf * 0 is NaN too).
+    if not math.isfinite(float(a.sum()) + float(b @ w)):
+        raise ValueError("rows, speeds and weights must be finite")
+    m = b.size
     dual = np.zeros(m)
-    kept = np.flatnonzero(weight > 0.0)
-    if kept.size == 0:
-        return L1Solution(np.zeros(3), 0.0, dual, 0.0, True, 0)
+    kept = np.flatnonzero(w > 0.0)
+    real = kept.size
+    if real == 0:
+        return L1Solution(np.zeros(3), 0.0, dual, 0.0, True, 0, ())
+    if real < m:
+        a, b, w = a[kept], b[kept], w[kept]
+        signs = None if signs is None else signs[kept]
     # Scaling row j by w_j makes every weight 1: the dual bounds become |u_j| <= 1.
-    scaled = rows[kept] * weight[kept, None]
-    speeds = target[kept] * weight[kept]
-    scale = float(np.max(np.abs(speeds)))
-    # Pinning rows (b = 0) hold the free directions at zero, at no cost to D.
-    scaled = _pin_free_directions(scaled)
-    speeds = np.concatenate([speeds, np.zeros(scaled.shape[0] - kept.size)])
-    x = np.linalg.solve(scaled.T @ scaled, scaled.T @ speeds)
-    real = slice(0, kept.size)
-    if float(np.max(np.abs(scaled[real] @ x - speeds[real]))) <= COMPATIBLE_TOLERANCE * scale:
-        return L1Solution(x, 0.0, dual, 0.0, True, 0)
+    rows = a * w[:, None]
+    speeds = b * w
+    scale = float(np.abs(speeds).max())
+    basis = _start_basis(start, kept, rows)
+    if basis is not None:
+        # A non-singular vertex proves the rows constrain every direction: no pinning needed.
+        side = np.ones(real) if signs is None else np.where(signs < 0.0, -1.0, 1.0)
+    else:
+        gram = (rows.T @ rows).tolist()
+        free = _free_directions(gram, real)
+        if free is not None:
+            # Pinning rows (b = 0) hold the free directions at zero, at no cost to D.
+            rows = np.vstack([rows, free])
+            speeds = np.concatenate([speeds, np.zeros(free.shape[0])])
+            gram = (rows.T @ rows).tolist()
+        inverse = _inverse3(gram)
+        moment = (rows.T @ speeds).tolist()
+        x = np.array([sum(inverse[i][j] * moment[j] for j in range(3)) for i in range(3)])
+        residual = rows @ x - speeds
+        if float(np.abs(residual[:real]).max()) <= COMPATIBLE_TOLERANCE * scale:
+            return L1Solution(x, 0.0, dual, 0.0, True, 0, ())
+        basis, side = _first_vertex(rows, residual)
 
-    shift = PERTURBATION * scale * (np.remainder(_GOLDEN * np.arange(1, speeds.size + 1), 1.0) - 0.5)
-    basis, side = _first_vertex(scaled, speeds + shift, x, scale)
-    basis, side, pivots = _walk(scaled, speeds + shift, basis, side, scale, 8 * speeds.size + 20)
-    basis, side, extra = _walk(scaled, speeds, basis, side, scale, 2 * speeds.size + 10)
+    # A walk stalled (not moving) for more pivots than there are rows is taken to cycle.
+    limit, stall = 8 * speeds.size + 20, speeds.size
+    walk = _walk(rows, speeds, basis, side, scale, limit, stall)
+    pivots = walk.pivots
+    if not walk.certified:
+        # Stalled on degenerate vertices: choose the vertex with the perturbed speeds, where
+        # none is degenerate, then certify it (or walk on) with the true ones.
+        shifted = _walk(
+            rows, speeds + scale * _tie_break(speeds.size), walk.basis, walk.side, scale, limit, limit
+        )
+        walk = _walk(rows, speeds, shifted.basis, shifted.side, scale, limit, stall)
+        pivots += shifted.pivots + walk.pivots
+    if walk.compatible:
+        return L1Solution(walk.x, 0.0, dual, 0.0, True, pivots, ())
 
-    inverse = np.linalg.inv(scaled[basis])
-    x = inverse @ speeds[basis]
-    residual = scaled @ x - speeds
-    residual[basis] = 0.0
-    side = np.where(np.abs(residual) > ZERO_RESIDUAL * scale, np.sign(residual), side)
-    side[basis] = 0.0
-    multiplier = side.copy()
-    multiplier[basis] = np.clip(-(side @ (scaled @ inverse)), -1.0, 1.0)
-    value = float(np.sum(np.abs(residual[real])))
-    dual[kept] = multiplier[real] * weight[kept]
-    gap = value + float(multiplier[real] @ speeds[real])
-    return L1Solution(x, value, dual, gap, False, pivots + extra)
+    value = float(np.abs(walk.residual[:real]).sum())
+    multiplier = walk.side
+    multiplier[walk.basis] = np.clip(walk.basic_dual, -1.0, 1.0)
+    dual[kept] = multiplier[:real] * w
+    # The dual lower bound is -u . b; pinning rows have b = 0 and add nothing.
+    gap = value + float(multiplier[:real] @ speeds[:real])
+    basis_rows = tuple(int(kept[j]) for j in walk.basis if j < real)
+    return L1Solution(walk.x, value, dual, gap, False, pivots, basis_rows)
 
 
-def _pin_free_directions(rows: NDArray) -> NDArray[np.float64]:
-    """`rows`, plus one row per direction of x that no row constrains (that row asks x . n = 0)."""
+@functools.lru_cache(maxsize=64)
+def _tie_break(size: int) -> NDArray[np.float64]:
+    """The fixed perturbation of `size` rows' speeds, per unit of the largest speed."""
+    shift = PERTURBATION * (np.remainder(_GOLDEN * np.arange(1, size + 1), 1.0) - 0.5)
+    shift.setflags(write=False)
+    return shift
+
+
+def _start_basis(start: Sequence[int] | None, kept: NDArray, rows: NDArray) -> list[int] | None:
+    """`start` as positions among the kept rows, if it names three independent kept rows."""
+    if start is None or len(start) != 3:
+        return None
+    if kept.size == rows.shape[0] == kept[-1] + 1:
+        basis = [int(j) for j in start]
+        if min(basis) < 0 or max(basis) >= kept.size:
+            return None
+    else:
+        position = np.searchsorted(kept, start)
+        if np.any(position >= kept.size) or np.any(kept[np.minimum(position, kept.size - 1)] != start):
+            return None
+        basis = position.tolist()
+    vertex = rows[basis].tolist()
+    # Accept only a well-conditioned vertex: |det| against the product of the row lengths.
+    lengths = math.prod(math.sqrt(sum(v * v for v in row)) for row in vertex)
+    return basis if abs(_det3(vertex)) > 1e-9 * lengths else None
+
+
+def _free_directions(gram: list[list[float]], count: int) -> NDArray[np.float64] | None:
+    """Pinning rows for the directions of x no row constrains (None when there are none).
+
+    Each pinning row n asks x . n = 0: no row resists motion along n, and none is taken.
+    """
     # Lever arms (m) to the scale of the unit columns, so that "free" means the same for
     # rotation as for translation, whatever the size of the object.
-    lever = math.sqrt(float(np.mean(rows[:, 2] ** 2))) or 1.0
-    units = np.array([1.0, 1.0, 1.0 / lever])
-    gram = (rows.T @ rows) * np.outer(units, units)
-    if _min_pivot(gram.tolist()) > 1e-8 * float(np.trace(gram)):
-        return rows
-    values, vectors = np.linalg.eigh(gram)
-    free = vectors[:, values <= RANK_TOLERANCE * float(values[-1])].T * units
+    lever = math.sqrt(gram[2][2] / count) or 1.0
+    units = (1.0, 1.0, 1.0 / lever)
+    scaled = [[gram[i][j] * units[i] * units[j] for j in range(3)] for i in range(3)]
+    trace = scaled[0][0] + scaled[1][1] + scaled[2][2]
+    # Every pivot above 1e-8 trace bounds the smallest eigenvalue by det / trace^2 >= 1e-24 trace.
+    if _min_pivot(scaled) > 1e-8 * trace:
+        return None
+    values, vectors = np.linalg.eigh(np.array(scaled))
+    free = vectors[:, values <= RANK_TOLERANCE * float(values[-1])].T * np.array(units)
     if free.shape[0] == 0:
-        return rows
+        return None
     # The size of a pinning row does not change the minimum; a typical row's keeps it well scaled.
-    size = math.sqrt(float(np.sum(rows**2)) / rows.shape[0])
-    return np.vstack([rows, size * free / np.linalg.norm(free, axis=1, keepdims=True)])
+    size = math.sqrt(trace / count) or 1.0
+    return size * free / np.linalg.norm(free, axis=1, keepdims=True)
 
 
 def _min_pivot(g: list[list[float]]) -> float:
@@ -195,110 +280,156 @@ def _min_pivot(g: list[list[float]]) -> float:
     if g[0][0] <= 0.0:
         return 0.0
     second = g[1][1] - g[0][1] * g[0][1] / g[0][0]
-    if second <= 0.0:
+    if g[0][0] * second <= 0.0:
         return 0.0
-    det = (
-        g[0][0] * (g[1][1] * g[2][2] - g[1][2] * g[1][2])
-        - g[0][1] * (g[0][1] * g[2][2] - g[1][2] * g[0][2])
-        + g[0][2] * (g[0][1] * g[1][2] - g[1][1] * g[0][2])
+    return min(g[0][0], second, _det3(g) / (g[0][0] * second))
+
+
+def _det3(m: list[list[float]]) -> float:
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     )
-    return min(g[0][0], second, det / (g[0][0] * second))
+
+
+def _inverse3(m: list[list[float]]) -> list[list[float]]:
+    """Inverse of a non-singular 3x3 matrix by its adjugate: a tenth of np.linalg.inv's cost here."""
+    (a, b, c), (d, e, f), (g, h, i) = m
+    det = _det3(m)
+    return [
+        [(e * i - f * h) / det, (c * h - b * i) / det, (b * f - c * e) / det],
+        [(f * g - d * i) / det, (a * i - c * g) / det, (c * d - a * f) / det],
+        [(d * h - e * g) / det, (b * g - a * h) / det, (a * e - b * d) / det],
+    ]
+
+
+def _cross(p: list[float], q: list[float]) -> list[float]:
+    return [p[1] * q[2] - p[2] * q[1], p[2] * q[0] - p[0] * q[2], p[0] * q[1] - p[1] * q[0]]
 
 
 def _line_median(residual: NDArray, slope: NDArray) -> tuple[int, float]:
     """Exact argmin over s of sum_j |residual_j + s slope_j|: (row made zero, s).
 
     A weighted median of the breakpoints -residual_j / slope_j, weights |slope_j|; of a flat
-    stretch of minima, its lower end.
+    stretch of minima, its lower end. Rows of negligible slope are left out: entering one
+    would make the vertex ill-conditioned, and its weight is negligible.
     """
     size = np.abs(slope)
     moving = np.flatnonzero(size > PIVOT_TOLERANCE * float(size.max()))
-    breaks = -residual[moving] / slope[moving]
+    breaks = residual[moving] / -slope[moving]
     order = np.argsort(breaks, kind="stable")
-    mass = np.cumsum(size[moving][order])
-    median = int(np.searchsorted(mass, 0.5 * float(mass[-1])))
-    return int(moving[order[median]]), float(breaks[order[median]])
+    mass = np.cumsum(size[moving[order]])
+    median = int(order[np.searchsorted(mass, 0.5 * float(mass[-1]))])
+    return int(moving[median]), float(breaks[median])
 
 
-def _first_vertex(rows: NDArray, target: NDArray, x: NDArray, scale: float) -> tuple[list[int], NDArray]:
-    """From x, three exact line searches down D, each fixing one more row: (basis, residual signs)."""
-    residual = rows @ x - target
+def _first_vertex(rows: NDArray, residual: NDArray) -> tuple[list[int], NDArray]:
+    """From the least-squares point, three exact line searches down D, each fixing one more row.
+
+    Returns the vertex's rows and the signs of the other residuals there.
+    """
     basis: list[int] = []
     for _ in range(3):
         side = np.sign(residual)
         side[basis] = 0.0
-        # Steepest descent of D, kept off the rows already fixed; the line search is exact
+        gradient = (side @ rows).tolist()
+        # Steepest descent of D that keeps the rows already fixed; the line search is exact
         # whatever the direction, so a degenerate gradient only needs some valid fallback.
-        gradient = side @ rows
-        if len(basis) == 2:
-            direction = _cross(rows[basis[0]], rows[basis[1]])
-        elif basis:
-            fixed = rows[basis[0]]
-            direction = gradient - (gradient @ fixed) / (fixed @ fixed) * fixed
-            if float(np.abs(direction).max()) <= 1e-12 * float(np.abs(gradient).max()):
-                direction = _cross(fixed, np.eye(3)[int(np.argmin(np.abs(fixed)))])
+        fixed = rows[basis].tolist()
+        if len(fixed) == 2:
+            direction = _cross(fixed[0], fixed[1])
+        elif fixed:
+            row = fixed[0]
+            along = sum(p * q for p, q in zip(gradient, row, strict=True)) / sum(p * p for p in row)
+            direction = [p - along * q for p, q in zip(gradient, row, strict=True)]
+            if max(map(abs, direction)) <= 1e-12 * max(map(abs, gradient)):
+                axis = min(range(3), key=lambda i: abs(row[i]))
+                direction = _cross(row, [1.0 if i == axis else 0.0 for i in range(3)])
         else:
-            direction = gradient if np.any(gradient) else rows[0]
+            # The longest row is never orthogonal to itself.
+            longest = int(np.argmax(np.einsum("ij,ij->i", rows, rows)))
+            direction = gradient if any(gradient) else rows[longest].tolist()
         slope = rows @ direction
         slope[basis] = 0.0
-        row, step = _line_median(residual, slope)
-        x = x + step * direction
+        row_index, step = _line_median(residual, slope)
         residual = residual + step * slope
-        residual[row] = 0.0
-        basis.append(row)
-    side = np.where(np.abs(residual) > ZERO_RESIDUAL * scale, np.sign(residual), 1.0)
+        residual[row_index] = 0.0
+        basis.append(row_index)
+    side = np.sign(residual)
+    side[side == 0.0] = 1.0
     side[basis] = 0.0
     return basis, side
 
 
-def _walk(
-    rows: NDArray, target: NDArray, basis: list[int], side: NDArray, scale: float, limit: int
-) -> tuple[list[int], NDArray, int]:
-    """Simplex pivots from the vertex `basis` until its dual certificate holds (or `limit` pivots).
+@dataclass
+class _Walk:
+    certified: bool  # the dual certificate holds at the vertex
+    compatible: bool  # every residual is zero there: the vertex is the exact rigid motion
+    basis: list[int]  # positions of the vertex's rows
+    side: NDArray[np.float64]  # sign taken for every residual, 0 for basic rows
+    x: NDArray[np.float64]  # the vertex
+    residual: NDArray[np.float64]  # rows @ x - target, 0 for basic rows
+    basic_dual: NDArray[np.float64]  # dual values of the basic rows
+    pivots: int
 
-    `side` holds, for every non-basic row, the sign its residual has or, where the residual is
-    zero, the sign it is taken to have; basic rows hold 0.
+
+def _walk(
+    rows: NDArray, target: NDArray, basis: list[int], side: NDArray, scale: float, limit: int, stall: int
+) -> _Walk:
+    """Simplex pivots from the vertex `basis` until its dual certificate holds.
+
+    `side` gives, for rows whose residual is zero at the vertex, the sign it is taken to have
+    (the others take their residual's sign); basic rows hold 0. Gives up, uncertified, after
+    `limit` pivots or `stall` pivots that do not move (degenerate vertices can cycle).
     """
     basis = list(basis)
-    side = side.copy()
     # Columns of `edges` are the vertex's edge directions: rows[basis] @ edges = identity.
-    edges = np.linalg.inv(rows[basis])
-    for pivot in range(limit):
-        residual = rows @ (edges @ target[basis]) - target
-        residual[basis] = 0.0
-        side = np.where(np.abs(residual) > ZERO_RESIDUAL * scale, np.sign(residual), side)
-        side[basis] = 0.0
-        along = rows @ edges
-        basic_dual = -(side @ along)
-        excess = np.abs(basic_dual) - 1.0
+    edges = np.array(_inverse3(rows[basis].tolist()))
+    x = edges @ target[basis]
+    residual = rows @ x - target
+    residual[basis] = 0.0
+    size = np.abs(residual)
+    if float(size.max()) <= COMPATIBLE_TOLERANCE * scale:
+        return _Walk(True, True, basis, side, x, residual, np.zeros(3), 0)
+    side = np.where(size > ZERO_RESIDUAL * scale, np.sign(residual), side)
+    side[basis] = 0.0
+    pivots = stalls = 0
+    while True:
+        basic_dual = -((side @ rows) @ edges)
+        excess = np.abs(basic_dual)
         leaving = int(np.argmax(excess))
-        if excess[leaving] <= DUAL_TOLERANCE:
-            return basis, side, pivot
-        # Row `leaving` goes to the side of its dual's sign, where D falls at rate `excess`.
+        surplus = float(excess[leaving]) - 1.0
+        if surplus <= DUAL_TOLERANCE or pivots == limit or stalls == stall:
+            x = edges @ target[basis]
+            return _Walk(surplus <= DUAL_TOLERANCE, False, basis, side, x, residual, basic_dual, pivots)
+        # Row `leaving` goes to the side of its dual's sign, where D falls at rate `surplus`.
         sign = 1.0 if basic_dual[leaving] > 0.0 else -1.0
-        slope = sign * along[:, leaving]
+        direction = sign * edges[:, leaving]
+        slope = rows @ direction
         size = np.abs(slope)
         # Rows heading for zero: crossing one flips its sign and raises D's slope by 2 |slope_j|.
-        ahead = np.flatnonzero((side * slope < 0.0) & (size > PIVOT_TOLERANCE * float(size.max())))
+        ahead = np.flatnonzero(side * slope < 0.0)
         distance = np.maximum(-residual[ahead] / slope[ahead], 0.0)
         order = np.argsort(distance, kind="stable")
-        stop = int(np.searchsorted(np.cumsum(2.0 * size[ahead][order]), excess[leaving]))
-        if stop >= ahead.size:
-            # Only rounding can end here (D grows without bound along every edge): stay put.
-            return basis, side, pivot
-        entering = int(ahead[order[stop]])
-        side[ahead[order[:stop]]] *= -1.0
+        crossed = ahead[order]
+        stop = int(np.searchsorted(np.cumsum(size[crossed]), 0.5 * surplus))
+        if stop >= crossed.size:
+            # Only rounding can end here (D grows without bound along every edge).
+            return _Walk(False, False, basis, side, edges @ target[basis], residual, basic_dual, pivots)
+        entering = int(crossed[stop])
+        step = float(distance[order[stop]])
+        stalls += step * float(size[entering]) <= ZERO_RESIDUAL * scale
+        side[crossed[:stop]] *= -1.0
         side[basis[leaving]] = sign
         side[entering] = 0.0
-        # Swap row `leaving` of the basis for `entering`, updating the edge directions in place.
-        change = along[entering].copy()
-        change[leaving] -= 1.0
-        edges -= np.outer(edges[:, leaving] / along[entering, leaving], change)
+        residual += step * slope
+        residual[entering] = 0.0
+        # Swap row `leaving` of the basis for `entering`: the edges update by one outer product.
+        change = rows[entering] @ edges
+        edges -= np.outer(edges[:, leaving] / change[leaving], change - _UNIT[leaving])
         basis[leaving] = entering
-    return basis, side, limit
+        pivots += 1
 
 
-def _cross(first: NDArray, second: NDArray) -> NDArray[np.float64]:
-    """Cross product of two 3-vectors (np.cross costs ten times more at this size)."""
-    (a0, a1, a2), (b0, b1, b2) = first.tolist(), second.tolist()
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+_UNIT = np.eye(3)

@@ -96,5 +96,21 @@ def test_goal_reached_within_tolerance() -> None:
     c.set_goal((0.0, 0.0, 0.0))
     c.set_pose((0.001, 0.001, 0.005), stamp=0.0, now=0.0)
     assert c.update(0.0).goal_reached
+    c = controller()
+    c.set_goal((0.0, 0.0, 0.0))
     c.set_pose((0.003, 0.0, 0.0), stamp=0.0, now=0.0)
     assert not c.update(0.0).goal_reached
+
+
+def test_goal_reached_does_not_flap_on_noise() -> None:
+    c = controller()
+    c.set_goal((0.0, 0.0, 0.0))
+    tol = CONFIG.goal_tolerance_xy
+    c.set_pose((0.5 * tol, 0.0, 0.0), stamp=0.0, now=0.0)
+    assert c.update(0.0).goal_reached
+    c.set_pose((1.5 * tol, 0.0, 0.0), stamp=0.0, now=0.0)  # noise past the tolerance, within twice it
+    assert c.update(0.0).goal_reached
+    c.set_pose((2.5 * tol, 0.0, 0.0), stamp=0.0, now=0.0)
+    assert not c.update(0.0).goal_reached
+    c.set_pose((1.5 * tol, 0.0, 0.0), stamp=0.0, now=0.0)
+    assert not c.update(0.0).goal_reached, "re-entering needs the plain tolerance"

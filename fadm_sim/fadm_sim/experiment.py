@@ -1,0 +1,287 @@
+"""The paper's experiment, and any other start/goal run, with `sim` and `controller` as separate processes.
+
+`python -m fadm_sim.experiment` (what `make demo` runs) drives the object from (0.4 m, -0.4 m,
+2.6 rad) to the origin with all steering starting at 0 and camera noise on, for both laws; it
+prints a table next to the paper's result and writes, in a run folder, each trajectory (CSV)
+and a PNG like the paper's Figure 5. Tests call `run_experiment` directly.
+
+The graph is the one a user runs: `sim` with config/fadm.yaml, `controller` with
+config/fadm.yaml and `use_sim_time: true`. The controller is given its goal before the sim
+starts, and the sim starts paused until the recorder hears it, so that the whole run is
+recorded and, in lockstep, the same seed gives the same trajectory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from numpy.typing import NDArray
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_srvs.srv import SetBool
+
+from fadm_control.config import ControllerConfig, node_defaults
+from fadm_control.graph import Graph, NodeSpec, isolated_environment
+from fadm_control.law import pose_error
+from fadm_control.messages import pose_from_msg, pose_to_msg, seconds_to_stamp, stamp_to_seconds
+from fadm_control.node_runtime import GOAL_QOS, LATCHED_QOS
+from fadm_control.probe import Probe
+from fadm_sim.plots import figure5
+
+Pose = tuple[float, float, float]
+PAPER_START: Pose = (0.4, -0.4, 2.6)
+PAPER_GOAL: Pose = (0.0, 0.0, 0.0)
+PAPER_FINAL_ERROR: Pose = (0.01, 0.01, 0.05)
+RECORD_QOS = QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+@dataclass
+class Result:
+    """One run: the true and the measured trajectory, and what they show."""
+
+    law: str
+    start: Pose
+    goal: Pose
+    truth: NDArray[np.float64]  # (k, 4): sim time (s), x, y, yaw of the true pose
+    measured: NDArray[np.float64]  # (m, 4): exposure time (s), x, y, yaw as the camera saw it
+    wall_time: float  # s from the first to the last true pose
+    tolerance: tuple[float, float]  # (m, rad) used for the settling time
+    sim_diagnostics: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def sim_time(self) -> float:
+        return float(self.truth[-1, 0] - self.truth[0, 0])
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+    @property
+    def final_pose(self) -> Pose:
+        x, y, yaw = self.truth[-1, 1:]
+        return float(x), float(y), float(yaw)
+
+    @property
+    def final_error(self) -> Pose:
+        """|pose - goal| per axis at the end (m, m, rad)."""
+        e = pose_error(self.final_pose, self.goal)
+        return abs(e[0]), abs(e[1]), abs(e[2])
+
+    def errors(self) -> NDArray[np.float64]:
+        """(k, 3): pose - goal over time, yaw wrapped."""
+        return np.array([pose_error((x, y, yaw), self.goal) for _, x, y, yaw in self.truth])
+
+    @property
+    def settling_time(self) -> float | None:
+        """Sim time (s) after which the true pose stays within tolerance of the goal; None if never."""
+        e = self.errors()
+        inside = (np.hypot(e[:, 0], e[:, 1]) <= self.tolerance[0]) & (np.abs(e[:, 2]) <= self.tolerance[1])
+        if not inside[-1]:
+            return None
+        outside = np.flatnonzero(~inside)
+        first_inside = 0 if outside.size == 0 else outside[-1] + 1
+        return float(self.truth[first_inside, 0] - self.truth[0, 0])
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "law": self.law,
+            "start": self.start,
+            "goal": self.goal,
+            "final_pose": self.final_pose,
+            "final_error": self.final_error,
+            "settling_time_s": self.settling_time,
+            "sim_time_s": self.sim_time,
+            "wall_time_s": self.wall_time,
+            "real_time_factor": self.real_time_factor,
+        }
+
+
+def _poses(messages: Sequence[PoseStamped]) -> NDArray[np.float64]:
+    rows = [(stamp_to_seconds(m.header.stamp), *pose_from_msg(m)) for m in messages]
+    return np.array(rows, dtype=float).reshape(-1, 4)
+
+
+def run_experiment(
+    start: Pose = PAPER_START,
+    goal: Pose = PAPER_GOAL,
+    law: str = "object_centred",
+    duration: float = 30.0,
+    sim_overrides: Mapping[str, Any] | None = None,
+    controller_overrides: Mapping[str, Any] | None = None,
+    teleports: Sequence[tuple[float, Pose]] = (),
+    echo: Any = None,
+    log_path: Path | None = None,
+    wall_timeout: float | None = None,
+) -> Result:
+    """Run `sim` + `controller` from `start` to `goal` for `duration` s of sim time.
+
+    `teleports`: (sim time, pose) disturbances, sent on `sim/set_object_pose` once the sim
+    clock passes each time. Every process is ended before this returns, whatever happens.
+    """
+    env = isolated_environment()
+    controller_params = {"use_sim_time": True, "law": law, **(controller_overrides or {})}
+    sim_params = {"initial_pose": list(start), "start_paused": True, **(sim_overrides or {})}
+    pending = sorted(teleports)
+    with Graph(env, echo=echo, log_path=log_path) as graph:
+        probe = Probe(int(env["ROS_DOMAIN_ID"]), name="experiment")
+        try:
+            truth = probe.subscribe(PoseStamped, "ground_truth/object_pose", RECORD_QOS)
+            measured = probe.subscribe(PoseStamped, "object_pose", RECORD_QOS)
+            accepted = probe.subscribe(PoseStamped, "controller/goal", LATCHED_QOS)
+            goal_pub = probe.publisher(PoseStamped, "goal_pose", GOAL_QOS)
+            teleport_pub = probe.publisher(PoseStamped, "sim/set_object_pose", 10)
+            graph.start(NodeSpec("fadm_control", "controller", controller_params))
+            goal_msg = pose_to_msg(goal, seconds_to_stamp(0.0))
+
+            def goal_accepted() -> bool:
+                if accepted.last() is not None:
+                    return True
+                goal_pub.publish(goal_msg)
+                time.sleep(0.05)
+                return False
+
+            graph.wait(goal_accepted, 60.0, "the controller to accept the goal")
+            graph.start(NodeSpec("fadm_sim", "sim", sim_params))
+            # Recorded from t = 0: the sim stays paused until the probe hears it.
+            graph.wait(lambda: len(truth) > 0, 60.0, "the first true pose from the paused sim")
+            pause = probe.node.create_client(SetBool, "sim/pause")
+            graph.wait(lambda: pause.wait_for_service(timeout_sec=0.1), 30.0, "the sim's pause service")
+            started = pause.call_async(SetBool.Request(data=False))
+            graph.wait(started.done, 30.0, "the sim to start")
+            wall_start = time.monotonic()
+
+            def finished() -> bool:
+                last = truth.last()
+                now = stamp_to_seconds(last.header.stamp)
+                while pending and now >= pending[0][0]:
+                    teleport_pub.publish(pose_to_msg(pending.pop(0)[1], last.header.stamp))
+                return now >= duration
+
+            graph.wait(finished, wall_timeout or 60.0 + 2.0 * duration, f"{duration:g} s of sim time")
+            wall_time = time.monotonic() - wall_start
+        finally:
+            probe.close()
+    tolerance = _tolerance(controller_overrides)
+    return Result(
+        law, start, goal, _poses(truth.snapshot()), _poses(measured.snapshot()), wall_time, tolerance
+    )
+
+
+def _tolerance(controller_overrides: Mapping[str, Any] | None) -> tuple[float, float]:
+    config = ControllerConfig.from_params({**node_defaults("controller"), **(controller_overrides or {})})
+    return config.goal_tolerance_xy, config.goal_tolerance_yaw
+
+
+def write_trajectory(result: Result, path: Path) -> None:
+    """CSV: t, x, y, yaw of the true pose, then the camera's x, y, yaw at the nearest frame."""
+    header = "t_s,x_m,y_m,yaw_rad"
+    np.savetxt(path, result.truth, delimiter=",", header=header, comments="", fmt="%.9g")
+    np.savetxt(
+        path.with_name(path.stem + "_camera.csv"),
+        result.measured,
+        delimiter=",",
+        header=header,
+        comments="",
+        fmt="%.9g",
+    )
+
+
+def _table(results: Sequence[Result]) -> str:
+    def row(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(cells) + " |"
+
+    lines = [
+        row(
+            [
+                "run",
+                "final x (m)",
+                "final y (m)",
+                "final yaw (rad)",
+                "|error| x, y (mm)",
+                "|error| yaw (mrad)",
+                "settling (s)",
+                "sim (s)",
+                "wall (s)",
+                "real-time factor",
+            ]
+        ),
+        row(["---"] * 10),
+        row(["paper (experiment)", "0.01", "0.01", "0.05", "10, 10", "50", "", "", "", ""]),
+    ]
+    for r in results:
+        ex, ey, eyaw = r.final_error
+        settle = "not settled" if r.settling_time is None else f"{r.settling_time:.2f}"
+        lines.append(
+            row(
+                [
+                    f"sim, law {r.law}",
+                    f"{r.final_pose[0]:.5f}",
+                    f"{r.final_pose[1]:.5f}",
+                    f"{r.final_pose[2]:.5f}",
+                    f"{ex * 1e3:.3f}, {ey * 1e3:.3f}",
+                    f"{eyaw * 1e3:.3f}",
+                    settle,
+                    f"{r.sim_time:.1f}",
+                    f"{r.wall_time:.2f}",
+                    f"{r.real_time_factor:.1f}",
+                ]
+            )
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m fadm_sim.experiment",
+        description="Run the paper's experiment (or another start/goal) in simulation, for one or both laws.",
+    )
+    parser.add_argument("--law", choices=["both", "object_centred", "paper"], default="both")
+    parser.add_argument("--start", type=float, nargs=3, default=PAPER_START, metavar=("X", "Y", "YAW"))
+    parser.add_argument("--goal", type=float, nargs=3, default=PAPER_GOAL, metavar=("X", "Y", "YAW"))
+    parser.add_argument("--duration", type=float, default=30.0, help="sim time to run, s (default 30)")
+    parser.add_argument("--no-noise", action="store_true", help="a perfect camera: no pose noise")
+    parser.add_argument(
+        "--out", type=Path, default=Path("runs"), help="parent of the run folder (default runs/)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
+    args = parser.parse_args(argv)
+    laws = ["object_centred", "paper"] if args.law == "both" else [args.law]
+    sim_overrides = {"pose_noise_xy": 0.0, "pose_noise_yaw": 0.0} if args.no_noise else {}
+    run_dir = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    results = []
+    for law in laws:
+        print(f"--- law {law}: {tuple(args.start)} -> {tuple(args.goal)}, {args.duration:g} s", flush=True)
+        result = run_experiment(
+            tuple(args.start),
+            tuple(args.goal),
+            law,
+            args.duration,
+            sim_overrides,
+            echo=None if args.quiet else sys.stdout,
+            log_path=run_dir / f"{law}.log",
+        )
+        write_trajectory(result, run_dir / f"trajectory_{law}.csv")
+        figure5(result, run_dir / f"figure5_{law}.png")
+        results.append(result)
+    table = _table(results)
+    (run_dir / "results.md").write_text(table + "\n")
+    (run_dir / "results.json").write_text(json.dumps([r.summary() for r in results], indent=2) + "\n")
+    print()
+    print(table)
+    print(f"\nrun folder: {run_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,281 @@
+"""`sim`: the testbed in simulation, with the serial driver's topic interface.
+
+In: `cell_commands` (or `cell_states` with `actuators: external`), `~/set_object_pose`
+(teleport), services `~/reset` (std_srvs/Trigger) and `~/pause` (std_srvs/SetBool; while
+paused, time stands still and the true pose and clock are repeated every 0.1 s).
+Out: `object_pose` (the camera: its rate,
+latency and noise), `ground_truth/object_pose`, `cell_states` (internal actuators), `/clock`
+(internal actuators: the sim owns time), `/diagnostics`.
+
+Lockstep (`lockstep: true`, internal actuators): after each camera frame the sim waits until a
+command stamped with that frame's stamp (or later) has arrived, so the trajectory depends only
+on the seed, never on how fast the machine is. It starts the clock once a `cell_commands`
+publisher is there, re-sends an unanswered frame every 0.1 s, and after `lockstep_timeout` s
+of wall time goes on without the answer (counted in diagnostics).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import Counter
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import Executor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool, Trigger
+
+from fadm_control.messages import (
+    Health,
+    JointCodec,
+    diagnostics,
+    pose_from_msg,
+    pose_to_msg,
+    seconds_to_stamp,
+    stamp_to_seconds,
+)
+from fadm_control.node_runtime import (
+    STREAM_PUBLISH_QOS,
+    STREAM_SUBSCRIBE_QOS,
+    declare_parameters,
+    load_config,
+    run,
+)
+from fadm_sim.sim_config import SimConfig
+from fadm_sim.world import Simulation, Tick
+
+RESEND_PERIOD = 0.1  # s of wall time between re-sends of an unanswered lockstep frame
+DIAGNOSTICS_PERIOD = 1.0  # s of wall time
+
+
+class SimNode(Node):
+    def __init__(self) -> None:
+        super().__init__("sim")
+        declare_parameters(self)
+        self.config = load_config(self, SimConfig.from_params, self._reconfigure)
+        self.world = Simulation(self.config)
+        layout = self.config.shared.layout
+        self._codec = JointCodec(layout.count)
+        self._internal = self.config.actuators == "internal"
+        self._counts: Counter[str] = Counter()
+        self._answered = -np.inf
+        self._last_tick: Tick | None = None
+        self._supported = True
+        self._last_diagnostics = -np.inf
+        self._wall_start = time.monotonic()
+        self._pose_pub = self.create_publisher(PoseStamped, "object_pose", STREAM_PUBLISH_QOS)
+        self._truth_pub = self.create_publisher(PoseStamped, "ground_truth/object_pose", STREAM_PUBLISH_QOS)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        if self._internal:
+            self._clock_pub = self.create_publisher(Clock, "/clock", 10)
+            self._states_pub = self.create_publisher(JointState, "cell_states", STREAM_PUBLISH_QOS)
+            self.create_subscription(JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS)
+        else:
+            self.create_subscription(JointState, "cell_states", self._on_states, STREAM_SUBSCRIBE_QOS)
+        self.create_subscription(PoseStamped, "~/set_object_pose", self._on_teleport, 10)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.create_service(SetBool, "~/pause", self._on_pause)
+        self._paused = self.config.start_paused
+        self.get_logger().info(
+            f"{layout.count} cells, object at {self.config.initial_pose}, actuators {self.config.actuators}, "
+            f"{self.config.physics_rate_hz:g} Hz physics, camera {self.config.pose_rate_hz:g} Hz, "
+            f"lockstep {self._lockstep}, real-time factor {self.config.real_time_factor:g}"
+        )
+
+    @property
+    def _lockstep(self) -> bool:
+        return self.config.lockstep and self._internal
+
+    def _reconfigure(self, config: SimConfig) -> None:
+        # Only what can change without rebuilding the world: pacing and lockstep.
+        self.config = config
+
+    def _reject(self, what: str, reason: str) -> None:
+        self._counts[f"rejected_{what}"] += 1
+        self.get_logger().warning(
+            f"{what} rejected ({self._counts[f'rejected_{what}']} so far): {reason}",
+            throttle_duration_sec=1.0,
+        )
+
+    def _on_commands(self, msg: JointState) -> None:
+        try:
+            steer, _, _, wheel_rate, present = self._codec.unpack(msg)
+        except ValueError as exc:
+            self._reject("commands", str(exc))
+            return
+        bad = present & ~(np.isfinite(steer) & np.isfinite(wheel_rate))
+        if np.any(bad):
+            self._reject(
+                "commands",
+                f"non-finite setpoints for cells {np.flatnonzero(bad).tolist()}, keeping their last",
+            )
+        self.world.command(steer, wheel_rate)
+        self._answered = max(self._answered, stamp_to_seconds(msg.header.stamp))
+
+    def _on_states(self, msg: JointState) -> None:
+        try:
+            steer, _, _, wheel_rate, _ = self._codec.unpack(msg)
+        except ValueError as exc:
+            self._reject("cell_states", str(exc))
+            return
+        self.world.measured(steer, wheel_rate)
+
+    def _on_teleport(self, msg: PoseStamped) -> None:
+        try:
+            pose = pose_from_msg(msg)
+            self.world.teleport(pose)
+        except ValueError as exc:
+            self._reject("teleport", str(exc))
+            return
+        self._counts["teleports"] += 1
+        self.get_logger().info(f"object teleported to {tuple(round(v, 4) for v in pose)}")
+
+    def _on_reset(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.world.reset()
+        self._counts["resets"] += 1
+        response.success = True
+        response.message = (
+            f"object at {self.config.initial_pose}, cells at steer {self.config.initial_steer:g} rad"
+        )
+        self.get_logger().info(response.message)
+        return response
+
+    def _on_pause(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        self._paused = request.data
+        response.success = True
+        response.message = f"{'paused' if self._paused else 'running'} at t = {self.world.time:.3f} s"
+        self.get_logger().info(response.message)
+        return response
+
+    def _hold_while_paused(self, executor: Executor, stop: threading.Event) -> None:
+        if self._paused:
+            self.get_logger().info("paused: call sim/pause with false to start")
+        while self._paused and not stop.is_set():
+            now = seconds_to_stamp(self.world.time)
+            if self._internal:
+                self._clock_pub.publish(Clock(clock=now))
+            self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
+            executor.spin_once(timeout_sec=RESEND_PERIOD)
+
+    def _publish_frame(self, tick: Tick) -> float:
+        """Publish clock, camera frames, ground truth and cell states; the newest frame's stamp."""
+        now = seconds_to_stamp(tick.time)
+        if self._internal:
+            self._clock_pub.publish(Clock(clock=now))
+        newest = -np.inf
+        for exposure, pose in tick.frames:
+            self._pose_pub.publish(pose_to_msg(pose, seconds_to_stamp(exposure)))
+            newest = exposure
+        self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
+        if self._internal:
+            a = self.world.actuators
+            self._states_pub.publish(
+                self._codec.states(now, a.steer_angle, a.steer_rate, a.wheel_angle, a.wheel_rate)
+            )
+        return newest
+
+    def _await_answer(self, executor: Executor, tick: Tick, stamp: float, stop: threading.Event) -> None:
+        deadline = time.monotonic() + self.config.lockstep_timeout
+        resend = time.monotonic() + RESEND_PERIOD
+        while self._answered < stamp - 1e-9 and not stop.is_set():
+            now = time.monotonic()
+            if now >= deadline:
+                self._counts["lockstep_timeouts"] += 1
+                self.get_logger().warning(
+                    f"no command answered the frame of t = {stamp:.3f} s "
+                    f"within {self.config.lockstep_timeout:g} s; going on without it",
+                    throttle_duration_sec=5.0,
+                )
+                return
+            if now >= resend:
+                self._publish_frame(tick)
+                resend = now + RESEND_PERIOD
+            executor.spin_once(timeout_sec=min(deadline, resend) - now)
+
+    def _await_controller(self, executor: Executor, stop: threading.Event) -> None:
+        announced = False
+        while not stop.is_set() and self.count_publishers("cell_commands") == 0:
+            if not announced:
+                self.get_logger().info(
+                    "lockstep: waiting for a cell_commands publisher before starting the clock"
+                )
+                announced = True
+            self._clock_pub.publish(Clock(clock=seconds_to_stamp(self.world.time)))
+            executor.spin_once(timeout_sec=0.1)
+
+    def loop(self, executor: Executor, stop: threading.Event) -> None:
+        """The sim's own loop: it owns time, so it steps instead of waiting for timers."""
+        self._hold_while_paused(executor, stop)
+        if self._lockstep:
+            self._await_controller(executor, stop)
+        wall_start = time.monotonic()
+        sim_start = self.world.time
+        while not stop.is_set():
+            if self._paused:
+                self._hold_while_paused(executor, stop)
+                wall_start, sim_start = time.monotonic(), self.world.time
+                continue
+            tick = self.world.step()
+            self._last_tick = tick
+            self._watch_support(tick)
+            if tick.frames:
+                stamp = self._publish_frame(tick)
+                if self._lockstep and self.count_publishers("cell_commands") > 0:
+                    self._await_answer(executor, tick, stamp, stop)
+            rate = self.config.real_time_factor if self._internal else 1.0
+            if rate > 0.0:
+                ahead = (tick.time - sim_start) / rate - (time.monotonic() - wall_start)
+                executor.spin_once(timeout_sec=max(0.0, ahead))
+            elif tick.frames:
+                executor.spin_once(timeout_sec=0.0)
+            if time.monotonic() - self._last_diagnostics >= DIAGNOSTICS_PERIOD:
+                self._publish_diagnostics()
+
+    def _watch_support(self, tick: Tick) -> None:
+        supported = tick.physics.supported
+        if supported == self._supported:
+            return
+        self._supported = supported
+        if supported:
+            self.get_logger().info("object supported again")
+        else:
+            self._counts["unsupported_episodes"] += 1
+            self.get_logger().error(f"object UNSUPPORTED, not moving it: {tick.physics.reason}")
+        self._publish_diagnostics()
+
+    def _publish_diagnostics(self) -> None:
+        tick = self._last_tick
+        self._last_diagnostics = time.monotonic()
+        if tick is None:
+            return
+        physics = tick.physics
+        wall = time.monotonic() - self._wall_start
+        values = {
+            "sim_time_s": f"{tick.time:.3f}",
+            "real_time_factor": f"{tick.time / wall:.2f}" if wall > 0 else "0",
+            "contacts": str(int(np.count_nonzero(physics.contacts))),
+            "dissipation_W": f"{physics.dissipation:.6g}",
+            "supported": str(physics.supported),
+            "pose": str(tuple(round(float(v), 5) for v in self.world.physics.pose)),
+            "cells_timed_out": str(int(np.count_nonzero(tick.timed_out))),
+            **{name: str(count) for name, count in sorted(self._counts.items())},
+        }
+        if physics.supported:
+            level, message = DiagnosticStatus.OK, "running"
+        else:
+            level, message = DiagnosticStatus.ERROR, f"object unsupported: {physics.reason}"
+        self._diagnostics.publish(
+            diagnostics(seconds_to_stamp(tick.time), {"sim": Health(level, message, values)})
+        )
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

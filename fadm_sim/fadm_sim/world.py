@@ -1,0 +1,107 @@
+"""The simulated testbed, free of ROS: cells, object, camera, and the commands the cells obey.
+
+The node feeds it commands (or, with `actuators: external`, the measured cell states) and
+calls `step()`; everything it does depends only on those inputs and the seed, so a run is
+reproducible step for step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fadm_sim.actuators import CellActuators
+from fadm_sim.camera import Camera
+from fadm_sim.physics import ObjectPhysics, StepResult
+from fadm_sim.sim_config import SimConfig
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Tick:
+    """What one step produced."""
+
+    time: float  # s, sim time at the end of the step
+    physics: StepResult
+    frames: list[tuple[float, FloatArray]]  # camera frames due now: (exposure time s, noisy pose)
+    timed_out: NDArray[np.bool_]  # cells whose command is older than command_timeout
+
+
+class Simulation:
+    """One object on the table, moved by its cells under the power dissipation principle."""
+
+    def __init__(self, config: SimConfig) -> None:
+        self.config = config
+        count = config.shared.layout.count
+        self.actuators = CellActuators(
+            config.shared.limits, count, config.initial_steer, steer_offset=config.steer_offsets()
+        )
+        self.physics = ObjectPhysics(config.shared, config.mu_roll, config.mu_lateral, config.initial_pose)
+        self.camera = Camera(
+            config.pose_rate_hz, config.pose_latency, config.pose_noise_xy, config.pose_noise_yaw, config.seed
+        )
+        self.time = 0.0
+        self._steps = 0
+        self.steer_target = self.actuators.steer_angle.copy()
+        self.wheel_rate_target = np.zeros(count)
+        self._commanded_at = np.full(count, -np.inf)
+        self._measured_steer = self.actuators.steer_angle.copy()
+        self._measured_rate = np.zeros(count)
+
+    def command(self, steer_angle: FloatArray, wheel_rate: FloatArray) -> None:
+        """New setpoints (rad, rad/s). NaN means no command for that field: the last valid one stays.
+
+        A cell counts as commanded when its wheel rate is given and finite; its command then
+        stays fresh for `command_timeout` s of sim time.
+        """
+        steer_ok = np.isfinite(steer_angle)
+        rate_ok = np.isfinite(wheel_rate)
+        self.steer_target = np.where(steer_ok, steer_angle, self.steer_target)
+        self.wheel_rate_target = np.where(rate_ok, wheel_rate, self.wheel_rate_target)
+        self._commanded_at = np.where(rate_ok, self.time, self._commanded_at)
+
+    def measured(self, steer_angle: FloatArray, wheel_rate: FloatArray) -> None:
+        """`actuators: external`: the cells' real steer angles (rad) and wheel rates (rad/s)."""
+        self._measured_steer = np.where(np.isfinite(steer_angle), steer_angle, self._measured_steer)
+        self._measured_rate = np.where(np.isfinite(wheel_rate), wheel_rate, self._measured_rate)
+
+    def teleport(self, pose: tuple[float, float, float] | FloatArray) -> None:
+        self.physics.teleport(pose)
+
+    def reset(self) -> None:
+        """Object back at `initial_pose`, cells at `initial_steer` and at rest; time goes on."""
+        count = self.config.shared.layout.count
+        self.physics.teleport(self.config.initial_pose)
+        self.actuators = CellActuators(
+            self.config.shared.limits,
+            count,
+            self.config.initial_steer,
+            steer_offset=self.config.steer_offsets(),
+        )
+        self.steer_target = self.actuators.steer_angle.copy()
+        self.wheel_rate_target = np.zeros(count)
+        self._commanded_at = np.full(count, -np.inf)
+
+    def step(self) -> Tick:
+        """Advance one physics step of 1 / physics_rate_hz s."""
+        dt = self.config.dt
+        wheel_radius = self.config.shared.wheel_radius
+        timed_out = self.time - self._commanded_at > self.config.command_timeout
+        if self.config.actuators == "internal":
+            # As the boards' watchdog would: a stale command stops the wheel and holds the steering.
+            wheel_target = np.where(timed_out, 0.0, self.wheel_rate_target)
+            self.actuators.step(dt, self.steer_target, wheel_target)
+            direction = self.actuators.rolling_direction()
+            rim_speed = self.actuators.rim_speed(wheel_radius)
+        else:
+            direction = self._measured_steer
+            rim_speed = self._measured_rate * wheel_radius
+        result = self.physics.step(dt, direction, rim_speed)
+        self._steps += 1
+        # Time from the step count, not a running sum, so it does not drift.
+        self.time = self._steps * dt
+        frames = self.camera.observe(self.time, self.physics.pose)
+        return Tick(self.time, result, frames, timed_out)
