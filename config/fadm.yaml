@@ -29,7 +29,7 @@ controller:
     rate_hz: 50.0            # command rate when no new pose arrives
     pose_timeout: 0.25       # s, a pose older than this stops the wheels
     max_wheel_speed: 0.25    # m/s at the rim; all cells scaled together above it
-    steer_hold_speed: 0.001  # m/s, below it a cell keeps its steering angle
+    steer_hold_speed: 0.00002 # m/s, below it a cell keeps its steering angle
     goal_tolerance_xy: 0.002 # m
     goal_tolerance_yaw: 0.01 # rad
 

@@ -118,7 +118,9 @@ class ControllerNode(Node):
         now = now_seconds(self)
         self._last_publish = now
         decision = self._controller.update(now)
-        stamp = self._pose_stamp if self._pose_stamp is not None else self.get_clock().now().to_msg()
+        # Stamped with the pose the command comes from; zero before any pose, so that nothing
+        # (a latency probe, the sim's lockstep) takes a stop command for an answer to a pose.
+        stamp = self._pose_stamp if self._pose_stamp is not None else TimeMsg()
         commands = decision.commands
         self._commands.publish(self._codec.commands(stamp, commands.steer_angle, commands.wheel_rate))
         if decision.error is not None:

@@ -121,38 +121,58 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
         return SupportForces(
             none, False, f"only {count} wheel(s) touch the object; it needs three not in a line"
         )
-    mean = wheels.mean(axis=0)
-    centred = wheels - mean
-    moments = _second_moments(centred)
-    if _collinear(*moments):
+    plane = _balanced_plane(wheels, wheels, com, weight)
+    if plane is None:
         return SupportForces(none, False, f"the {count} wheels touching the object are collinear")
-    # Bilateral solution N_i = W/k + b X_i + c Y_i about the wheels' mean (X, Y sum to zero, so
-    # force balance fixes W/k); moment balance about the centre of mass is then the 2x2 system
-    # [[Sxx, Sxy], [Sxy, Syy]] (b, c) = W (centre - mean).
-    sxx, sxy, syy = moments
-    ex, ey = float(com[0] - mean[0]), float(com[1] - mean[1])
-    det = sxx * syy - sxy * sxy
-    b = weight * (syy * ex - sxy * ey) / det
-    c = weight * (sxx * ey - sxy * ex) / det
-    plane = centred @ np.array([b, c]) + weight / count
-    if plane.min() > EDGE_TOLERANCE * weight / count:
-        # Every wheel pushes, so the weight is a strictly positive mix of non-collinear wheels:
-        # the centre of mass is strictly inside their hull and no further check is needed.
+    # Every wheel pushes: the weight is a strictly positive mix of non-collinear wheels, so the
+    # centre of mass is strictly inside their hull and no further check is needed.
+    margin = EDGE_TOLERANCE * weight / count
+    if plane.min() > margin:
         return SupportForces(plane, True, "")
+    # Usually dropping the wheels that would pull and re-solving once is the answer: accept it
+    # when it satisfies the conditions that make it the exact one (the dropped wheels' plane is
+    # not above zero, the others push).
+    carrying = plane > 0.0
+    if np.count_nonzero(carrying) >= 3:
+        retry = _balanced_plane(wheels[carrying], wheels, com, weight)
+        if retry is not None and retry[carrying].min() > margin and retry[~carrying].max() <= 0.0:
+            return SupportForces(np.where(carrying, retry, 0.0), True, "")
     outside = _outside_support(wheels - com, com)
     if outside:
         return SupportForces(none, False, outside)
-    # Newton works on (1, X/L, Y/L), L the wheels' RMS spread, to keep its 3x3 systems well scaled.
-    spread = math.sqrt((sxx + syy) / count)
+    # Newton works on (1, X/L, Y/L) about the wheels' mean, L their RMS spread, to keep its 3x3
+    # systems well scaled; it starts from the bilateral plane over every touching wheel.
+    mean = wheels.mean(axis=0)
+    centred = wheels - mean
+    spread = math.sqrt(float(np.sum(centred**2)) / count)
     basis = np.column_stack([np.ones(count), centred / spread])
-    load = weight * np.array([1.0, ex / spread, ey / spread])
-    forces = _unilateral(basis, load, np.array([weight / count, b * spread, c * spread]))
+    load = weight * np.array([1.0, *((com - mean) / spread)])
+    forces = _unilateral(basis, load, np.linalg.lstsq(basis, plane, rcond=None)[0])
     if forces is None:
         return SupportForces(none, False, "the normal forces did not converge")
-    carrying = centred[forces > 0.0]
-    if carrying.shape[0] < 3 or _collinear(*_second_moments(carrying - carrying.mean(axis=0))):
+    carriers = centred[forces > 0.0]
+    if carriers.shape[0] < 3 or _collinear(*_second_moments(carriers - carriers.mean(axis=0))):
         return SupportForces(none, False, "the wheels that would carry the object are collinear")
     return SupportForces(forces, True, "")
+
+
+def _balanced_plane(
+    carriers: NDArray, wheels: NDArray, centre: NDArray, weight: float
+) -> NDArray[np.float64] | None:
+    """Forces (N) at `wheels` of the plane N = W/k + b X + c Y over the k `carriers` that balances
+    `weight` at `centre`, X and Y relative to the carriers' mean; None if the carriers are collinear.
+
+    About that mean X and Y sum to zero, so force balance fixes W/k, and moment balance about the
+    centre of mass is the 2x2 system [[Sxx, Sxy], [Sxy, Syy]] (b, c) = W (centre - mean).
+    """
+    mean = carriers.mean(axis=0)
+    sxx, sxy, syy = _second_moments(carriers - mean)
+    if _collinear(sxx, sxy, syy):
+        return None
+    ex, ey = float(centre[0] - mean[0]), float(centre[1] - mean[1])
+    det = sxx * syy - sxy * sxy
+    slope = np.array([syy * ex - sxy * ey, sxx * ey - sxy * ex]) * (weight / det)
+    return (wheels - mean) @ slope + weight / carriers.shape[0]
 
 
 def _second_moments(centred: NDArray) -> tuple[float, float, float]:

@@ -49,9 +49,9 @@ PERTURBATION = 1e-10
 ZERO_RESIDUAL = 1e-13
 # A basic dual value may exceed its bound by this fraction before the vertex is left.
 DUAL_TOLERANCE = 1e-10
-# Gram eigenvalues below this fraction of the largest mean a direction of motion no row constrains:
-# rows 1e-12 as strong as the others, where rounding leaves ~1e-16 (sin(pi) is 1.2e-16).
-RANK_TOLERANCE = 1e-24
+# Singular values of the rows below this fraction of the largest mean a direction of motion no
+# row constrains; rounding leaves ~1e-16 (sin(pi) is 1.2e-16), genuine weak rows stay.
+RANK_TOLERANCE = 1e-12
 # Breakpoints of rows whose slope along a search line is this small relative to the largest
 # are skipped: entering them would make the vertex ill-conditioned.
 PIVOT_TOLERANCE = 1e-12
@@ -186,7 +186,7 @@ def _minimise(
         side = np.ones(real) if signs is None else np.where(signs < 0.0, -1.0, 1.0)
     else:
         gram = (rows.T @ rows).tolist()
-        free = _free_directions(gram, real)
+        free = _free_directions(rows, gram)
         if free is not None:
             # Pinning rows (b = 0) hold the free directions at zero, at no cost to D.
             rows = np.vstack([rows, free])
@@ -252,22 +252,28 @@ def _start_basis(start: Sequence[int] | None, kept: NDArray, rows: NDArray) -> l
     return basis if abs(_det3(vertex)) > 1e-9 * lengths else None
 
 
-def _free_directions(gram: list[list[float]], count: int) -> NDArray[np.float64] | None:
+def _free_directions(rows: NDArray, gram: list[list[float]]) -> NDArray[np.float64] | None:
     """Pinning rows for the directions of x no row constrains (None when there are none).
 
     Each pinning row n asks x . n = 0: no row resists motion along n, and none is taken.
+    `gram` is rows.T @ rows.
     """
+    count = rows.shape[0]
     # Lever arms (m) to the scale of the unit columns, so that "free" means the same for
     # rotation as for translation, whatever the size of the object.
     lever = math.sqrt(gram[2][2] / count) or 1.0
-    units = (1.0, 1.0, 1.0 / lever)
+    units = np.array([1.0, 1.0, 1.0 / lever])
     scaled = [[gram[i][j] * units[i] * units[j] for j in range(3)] for i in range(3)]
     trace = scaled[0][0] + scaled[1][1] + scaled[2][2]
-    # Every pivot above 1e-8 trace bounds the smallest eigenvalue by det / trace^2 >= 1e-24 trace.
+    # Every pivot above 1e-8 trace bounds the smallest eigenvalue by det / trace^2 >= 1e-24 trace,
+    # so every singular value is above 1e-12 of the largest.
     if _min_pivot(scaled) > 1e-8 * trace:
         return None
-    values, vectors = np.linalg.eigh(np.array(scaled))
-    free = vectors[:, values <= RANK_TOLERANCE * float(values[-1])].T * np.array(units)
+    # Singular values resolve what the Gram matrix squares away; zero rows pad fewer than three
+    # rows so that every direction gets its singular value.
+    padded = rows if count >= 3 else np.vstack([rows, np.zeros((3 - count, 3))])
+    _, singular, directions = np.linalg.svd(padded * units, full_matrices=False)
+    free = directions[singular <= RANK_TOLERANCE * float(singular[0])] * units
     if free.shape[0] == 0:
         return None
     # The size of a pinning row does not change the minimum; a typical row's keeps it well scaled.

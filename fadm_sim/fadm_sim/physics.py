@@ -50,9 +50,14 @@ def integrate_twist(pose: NDArray, twist: NDArray, dt: float) -> NDArray[np.floa
         [
             float(pose[0]) + (along * vx - across * vy) * dt,
             float(pose[1]) + (across * vx + along * vy) * dt,
-            wrap_scalar(float(pose[2]) + turn),
+            _wrapped(float(pose[2]) + turn),
         ]
     )
+
+
+def _wrapped(yaw: float) -> float:
+    """`yaw` (rad) in (-pi, pi]; left alone when it already is, as wrapping it would round it."""
+    return yaw if -math.pi < yaw <= math.pi else wrap_scalar(yaw)
 
 
 class ObjectPhysics:
@@ -78,7 +83,7 @@ class ObjectPhysics:
     def teleport(self, pose: ArrayLike) -> None:
         """Put the object at `pose` (x, y m, yaw rad), yaw wrapped; the solver forgets its last vertex."""
         where = as_pose(pose)
-        where[2] = wrap_scalar(float(where[2]))
+        where[2] = _wrapped(float(where[2]))
         self.pose = where
         # The last step's touching cells, vertex rows and dual: while the same cells touch, the
         # next step's solver starts from that vertex (between small steps the wheels that pin

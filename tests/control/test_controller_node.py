@@ -54,7 +54,7 @@ class Bench:
 
         def ticked() -> bool:
             self.clock_pub.publish(Clock(clock=start))
-            return any(m.header.stamp == start for m in self.commands.snapshot())
+            return len(self.commands) > 0
 
         rosgraph.wait(ticked, 20, "a first command on sim time")
 
@@ -121,6 +121,7 @@ def test_commands_follow_the_law_and_carry_the_pose_stamp(rosgraph: RosGraph) ->
     assert bench.commands.last().name == LAYOUT.joint_names
     _, _, _, wheel_rate, _ = CODEC.unpack(bench.commands.last())
     assert np.all(wheel_rate == 0.0), "no pose yet: wheels must be stopped"
+    assert bench.commands.last().header.stamp == seconds_to_stamp(0.0), "no pose yet: no pose stamp"
     goal = (0.05, -0.1, 0.3)
     bench.send_goal(goal)
     time.sleep(0.3)

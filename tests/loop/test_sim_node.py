@@ -131,8 +131,11 @@ def test_object_driven_off_the_table_is_reported_and_stops(rosgraph: RosGraph) -
     status = bench.sim_status() or {}
     assert status["level"] == str(DiagnosticStatus.ERROR[0])
     assert "unsupported" in status["message"]
+    time.sleep(0.3)  # let the best-effort truth stream catch up with the diagnostics
     stuck = bench.true_pose()
-    assert stuck[0] > 0.4
+    assert stuck[0] == pytest.approx(0.5, abs=0.02), (
+        "the centre of mass leaves the support over the last column"
+    )
     for _ in range(10):
         bench.drive(0.0, max_rate)
         time.sleep(0.05)

@@ -83,9 +83,9 @@ def random_wheels(rng: np.random.Generator, kind: str) -> tuple[NDArray, NDArray
             phi = rng.choice([0.0, math.pi / 2, math.pi, -math.pi / 2, math.pi / 4], k)
             speed = rng.choice([0.0, 0.1, 0.2], k)
             centre = np.round(centre * 2.0) / 2.0
-    force = rng.uniform(0.1, 10.0, points.shape[0])
+    force: NDArray = np.asarray(rng.uniform(0.1, 10.0, points.shape[0]))
     if kind == "grid":
-        force = rng.choice([0.0, 1.0, 2.0], points.shape[0])
+        force = np.asarray(rng.choice([0.0, 1.0, 2.0], points.shape[0]), dtype=float)
     return points, centre, phi, speed, force
 
 
