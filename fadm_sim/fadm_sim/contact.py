@@ -14,12 +14,15 @@ forces are the unique minimiser of sum N_i^2 subject to N >= 0 and force and mom
 and the plane is the unique minimiser (up to its part that no carrying wheel sees) of the
 plate's potential energy F(plane) = 1/2 sum max(0, plane_i)^2 - m g plane(centre of mass).
 
-Rule, deterministic: first the bilateral solution over every touching wheel (one 3x3 solve);
-when no wheel would pull, that is the answer. Otherwise Newton's method on F: each iteration
-drops the wheels that would pull, re-admits those the plate would push into, re-solves the
-balance over that set, and takes the exact minimiser of F along the step (F is convex and
-piecewise quadratic along a line, so the line search is exact and Newton ends in finitely many
-steps once the carrying set is right).
+Rule, deterministic: first the bilateral solution over every touching wheel (a 2x2 solve about
+the wheels' mean); when no wheel would pull, that is the answer. Next the bilateral solution
+over the wheels that push, accepted when it is exact: they all still push and the plane is
+not above zero at the dropped ones (the optimality conditions of the minimisation below).
+Otherwise Newton's method on F from the first solution: each iteration drops the wheels that
+would pull, re-admits those the plate would push into, re-solves the balance over that set,
+and takes the exact minimiser of F along the step (F is convex and piecewise quadratic along
+a line, so the line search is exact and Newton ends in finitely many steps once the carrying
+set is right). Every path gives the same, unique forces.
 
 Unsupported, with a reason and all forces zero, when fewer than three wheels touch, the
 touching wheels are collinear, the centre of mass is not strictly inside the support polygon

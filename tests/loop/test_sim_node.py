@@ -133,9 +133,7 @@ def test_object_driven_off_the_table_is_reported_and_stops(rosgraph: RosGraph) -
     assert "unsupported" in status["message"]
     time.sleep(0.3)  # let the best-effort truth stream catch up with the diagnostics
     stuck = bench.true_pose()
-    assert stuck[0] == pytest.approx(0.5, abs=0.02), (
-        "the centre of mass leaves the support over the last column"
-    )
+    assert stuck[0] == pytest.approx(0.5, abs=0.02), "support ends where the centre passes the last column"
     for _ in range(10):
         bench.drive(0.0, max_rate)
         time.sleep(0.05)
