@@ -290,10 +290,12 @@ class ControllerConfig:
             rate_hz=number(params, "rate_hz", positive=True),
             pose_timeout=number(params, "pose_timeout", positive=True),
             max_wheel_speed=number(params, "max_wheel_speed", positive=True),
-            steer_hold_speed=number(params, "steer_hold_speed", minimum=0.0),
+            steer_hold_speed=number(params, "steer_hold_speed", positive=True),
             goal_tolerance_xy=number(params, "goal_tolerance_xy", positive=True),
             goal_tolerance_yaw=number(params, "goal_tolerance_yaw", positive=True),
         )
+        if config.steer_hold_speed >= config.max_wheel_speed:
+            raise ConfigError("parameter 'steer_hold_speed' must be below 'max_wheel_speed'")
         rim_limit = shared.limits.wheel_rate_max * shared.wheel_radius
         if config.max_wheel_speed > rim_limit + 1e-12:
             raise ConfigError(

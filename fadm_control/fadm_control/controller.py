@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fadm_control.config import ControllerConfig
-from fadm_control.law import CellCommands, Gains, actuator_commands, cell_velocities, pose_error
+from fadm_control.law import CellCommands, CommandMapper, Gains, pose_error
 
 Pose = tuple[float, float, float]
 # Once the goal is reached, it stays reached until the error exceeds this many tolerances.
@@ -37,9 +37,7 @@ class Controller:
 
     def __init__(self, config: ControllerConfig) -> None:
         self.config = config
-        count = config.shared.layout.count
-        self._steer = np.zeros(count)
-        self._stopped_rate = np.zeros(count)
+        self._mapper = self._new_mapper(config, 0.0)
         self._pose: Pose | None = None
         self._pose_stamp = 0.0
         self._goal: Pose | None = None
@@ -60,6 +58,17 @@ class Controller:
         if config.shared.layout.count != self.config.shared.layout.count:
             raise ValueError("the number of cells cannot change while the controller runs")
         self.config = config
+        self._mapper = self._new_mapper(config, self._mapper.steer_angle)
+
+    @staticmethod
+    def _new_mapper(config: ControllerConfig, steer: float | np.ndarray) -> CommandMapper:
+        return CommandMapper(
+            config.shared.layout.count,
+            steer_hold_speed=config.steer_hold_speed,
+            max_wheel_speed=config.max_wheel_speed,
+            wheel_radius=config.shared.wheel_radius,
+            initial_steer=steer,
+        )
 
     def set_goal(self, goal: Pose) -> str | None:
         """Take a new goal; returns why it is refused, or None. A refused goal leaves the old one."""
@@ -116,18 +125,9 @@ class Controller:
             )
         config = self.config
         layout = config.shared.layout
-        vx, vy = cell_velocities(
+        commands = self._mapper.from_motion(
             layout.x, layout.y, pose, goal, Gains(config.k1, config.k2, config.k3), config.law
         )
-        commands = actuator_commands(
-            vx,
-            vy,
-            self._steer,
-            steer_hold_speed=config.steer_hold_speed,
-            max_wheel_speed=config.max_wheel_speed,
-            wheel_radius=config.shared.wheel_radius,
-        )
-        self._steer = commands.steer_angle
         if reached:
             reason = "goal reached"
         elif self._goal_from_operator:
@@ -145,5 +145,4 @@ class Controller:
         )
 
     def _stop(self, reason: str, error: Pose | None, reached: bool, age: float | None) -> Decision:
-        commands = CellCommands(steer_angle=self._steer, wheel_rate=self._stopped_rate, scale=1.0)
-        return Decision(commands, False, f"stopped: {reason}", error, reached, age)
+        return Decision(self._mapper.hold(), False, f"stopped: {reason}", error, reached, age)

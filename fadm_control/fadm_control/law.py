@@ -14,7 +14,7 @@ Two choices of the point the yaw rate turns about:
   dV/dt = -2 (k1^2 e_x^2 + k2^2 e_y^2 + k3^2 e_theta^2) exactly, for any pose.
 The two agree when the object's centre is at the `table` origin or e_theta = 0.
 
-`actuator_commands` then maps each cell's velocity to what a steerable wheel can do.
+`CommandMapper` then maps each cell's velocity to what a steerable wheel can do.
 """
 
 from __future__ import annotations
@@ -50,6 +50,15 @@ def target_twist(error: tuple[float, float, float], gains: Gains) -> tuple[float
     return -gains.k1 * error[0], -gains.k2 * error[1], -gains.k3 * error[2]
 
 
+def rotation_centre(pose: tuple[float, float, float], law: str) -> tuple[float, float]:
+    """The point the target yaw rate turns about: the `table` origin (`paper`) or the object's centre."""
+    if law == "paper":
+        return 0.0, 0.0
+    if law == "object_centred":
+        return pose[0], pose[1]
+    raise ValueError(f"unknown law {law!r}: expected 'paper' or 'object_centred'")
+
+
 def cell_velocities(
     cell_x: FloatArray,
     cell_y: FloatArray,
@@ -57,28 +66,44 @@ def cell_velocities(
     goal: tuple[float, float, float],
     gains: Gains,
     law: str,
+    out: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Planar velocity (m/s, `table` frame) the target motion gives at every cell centre.
 
     vx_k = k3 (y_k - c_y) e_theta - k1 e_x,  vy_k = -k3 (x_k - c_x) e_theta - k2 e_y,
-    with c the rotation centre: the `table` origin (`paper`) or the object centre (`object_centred`).
+    with c the rotation centre (see `rotation_centre`). `out` takes preallocated arrays.
     """
     e_x, e_y, e_theta = pose_error(pose, goal)
-    if law == "paper":
-        centre_x, centre_y = 0.0, 0.0
-    elif law == "object_centred":
-        centre_x, centre_y = pose[0], pose[1]
-    else:
-        raise ValueError(f"unknown law {law!r}: expected 'paper' or 'object_centred'")
+    centre_x, centre_y = rotation_centre(pose, law)
     turn = gains.k3 * e_theta
-    vx = turn * (cell_y - centre_y) - gains.k1 * e_x
-    vy = -turn * (cell_x - centre_x) - gains.k2 * e_y
+    vx, vy = out if out is not None else (np.empty_like(cell_x), np.empty_like(cell_y))
+    # In place: at 10^6 cells every temporary array costs as much as the arithmetic.
+    np.subtract(cell_y, centre_y, out=vx)
+    vx *= turn
+    vx -= gains.k1 * e_x
+    np.subtract(cell_x, centre_x, out=vy)
+    vy *= -turn
+    vy -= gains.k2 * e_y
     return vx, vy
 
 
-def steer_and_speed(vx: FloatArray, vy: FloatArray) -> tuple[FloatArray, FloatArray]:
+def steer_and_speed(
+    vx: FloatArray, vy: FloatArray, out: tuple[FloatArray, FloatArray] | None = None
+) -> tuple[FloatArray, FloatArray]:
     """Equations III.1 and III.2: rolling direction (rad, by atan2, all four quadrants) and speed (m/s)."""
-    return np.arctan2(vy, vx), np.sqrt(vx * vx + vy * vy)
+    steer, speed = out if out is not None else (np.empty_like(vx), np.empty_like(vx))
+    np.arctan2(vy, vx, out=steer)
+    _norm(vx, vy, speed, np.empty_like(vx))
+    return steer, speed
+
+
+def _norm(vx: FloatArray, vy: FloatArray, out: FloatArray, scratch: FloatArray) -> FloatArray:
+    # sqrt(vx^2 + vy^2), several times cheaper than np.hypot, which guards against overflow
+    # that speeds in m/s never reach.
+    np.multiply(vx, vx, out=out)
+    np.multiply(vy, vy, out=scratch)
+    out += scratch
+    return np.sqrt(out, out=out)
 
 
 @dataclass(frozen=True)
@@ -90,35 +115,126 @@ class CellCommands:
     scale: float  # common desaturation factor applied to every cell, in (0, 1]
 
 
-def actuator_commands(
-    vx: FloatArray,
-    vy: FloatArray,
-    previous_steer: FloatArray,
-    *,
-    steer_hold_speed: float,
-    max_wheel_speed: float,
-    wheel_radius: float,
-) -> CellCommands:
-    """Map per-cell velocities (m/s) to steer angles and wheel rates, as steerable-wheel drives do.
+# Cells per block: the dozen scratch arrays of a block stay in the CPU's L2 cache, so that
+# at 10^6 cells the work is arithmetic, not memory traffic.
+BLOCK = 8192
 
-    - A wheel turns by at most 90 degrees: when the velocity's direction is more than pi/2 from
+
+class CommandMapper:
+    """Maps per-cell velocities to steer angles and wheel rates, as steerable-wheel drives do.
+
+    - A wheel turns by at most 90 degrees: when the velocity points more than pi/2 away from
       the previous steer angle, the wheel takes the opposite direction and spins backwards.
-    - Below `steer_hold_speed` (m/s) a cell keeps its previous steer angle and drives the
+    - Below `steer_hold_speed` (m/s, > 0) a cell keeps its previous steer angle and drives the
       velocity's component along it, instead of chasing atan2 of noise near the goal.
     - When any rim speed exceeds `max_wheel_speed` (m/s), every cell is scaled by one common
       factor, so the commanded rigid motion keeps its direction and centre of rotation.
     - Rim speed becomes wheel rate through `wheel_radius` (m).
+
+    It keeps each cell's last steer angle and its unit vector (the flip test is then a dot
+    product, with no angle wrap), and works through the cells in cache-sized blocks.
     """
-    heading, speed = steer_and_speed(vx, vy)
-    flip = np.abs(wrap_angle(heading - previous_steer)) > np.pi / 2.0
-    # The wrap also maps atan2's -pi (from vy = -0.0) into (-pi, pi].
-    steer = wrap_angle(np.where(flip, heading + np.pi, heading))
-    rim_speed = np.where(flip, -speed, speed)
-    hold = speed < steer_hold_speed
-    if np.any(hold):
-        steer = np.where(hold, wrap_angle(previous_steer), steer)
-        along_held = vx * np.cos(previous_steer) + vy * np.sin(previous_steer)
-        rim_speed = np.where(hold, along_held, rim_speed)
-    fastest = float(np.max(np.abs(rim_speed))) if rim_speed.size else 0.0
-    scale = max_wheel_speed / fastest if fastest > max_wheel_speed else 1.0
-    return CellCommands(steer_angle=steer, wheel_rate=rim_speed * (scale / wheel_radius), scale=scale)
+
+    def __init__(
+        self,
+        count: int,
+        *,
+        steer_hold_speed: float,
+        max_wheel_speed: float,
+        wheel_radius: float,
+        initial_steer: float | FloatArray = 0.0,
+    ) -> None:
+        if not 0.0 < steer_hold_speed < max_wheel_speed:
+            raise ValueError("need 0 < steer_hold_speed < max_wheel_speed")
+        self.steer_hold_speed = steer_hold_speed
+        self.max_wheel_speed = max_wheel_speed
+        self.wheel_radius = wheel_radius
+        self.steer_angle = np.broadcast_to(wrap_angle(initial_steer), (count,)).copy()
+        self._cos = np.cos(self.steer_angle)
+        self._sin = np.sin(self.steer_angle)
+        size = min(count, BLOCK)
+        self._vx, self._vy, self._ux, self._uy, self._dot, self._speed, self._scratch, self._sign = (
+            np.empty(size) for _ in range(8)
+        )
+        self._flip, self._held, self._moving = (np.empty(size, dtype=bool) for _ in range(3))
+
+    def hold(self) -> CellCommands:
+        """Every wheel stopped, steering held."""
+        return CellCommands(self.steer_angle.copy(), np.zeros_like(self.steer_angle), 1.0)
+
+    def from_motion(
+        self,
+        cell_x: FloatArray,
+        cell_y: FloatArray,
+        pose: tuple[float, float, float],
+        goal: tuple[float, float, float],
+        gains: Gains,
+        law: str,
+    ) -> CellCommands:
+        """Setpoints for the target motion of `law` (see `cell_velocities`)."""
+        steer = np.empty_like(cell_x)
+        rim = np.empty_like(cell_x)
+        fastest = 0.0
+        for lo in range(0, cell_x.size, BLOCK):
+            hi = min(lo + BLOCK, cell_x.size)
+            width = hi - lo
+            vx, vy = cell_velocities(
+                cell_x[lo:hi], cell_y[lo:hi], pose, goal, gains, law, out=(self._vx[:width], self._vy[:width])
+            )
+            fastest = max(fastest, self._map_block(lo, hi, vx, vy, steer, rim))
+        return self._finish(steer, rim, fastest)
+
+    def from_velocities(self, vx: FloatArray, vy: FloatArray) -> CellCommands:
+        """Setpoints for given per-cell velocities (m/s)."""
+        steer = np.empty_like(vx)
+        rim = np.empty_like(vx)
+        fastest = 0.0
+        for lo in range(0, vx.size, BLOCK):
+            hi = min(lo + BLOCK, vx.size)
+            fastest = max(fastest, self._map_block(lo, hi, vx[lo:hi], vy[lo:hi], steer, rim))
+        return self._finish(steer, rim, fastest)
+
+    def _map_block(
+        self, lo: int, hi: int, vx: FloatArray, vy: FloatArray, steer: FloatArray, rim: FloatArray
+    ) -> float:
+        """Steer angle and signed rim speed of cells lo..hi into `steer`, `rim`; their top speed."""
+        width = hi - lo
+        dot, speed, scratch = self._dot[:width], self._speed[:width], self._scratch[:width]
+        sign, flip, held, moving = (
+            self._sign[:width],
+            self._flip[:width],
+            self._held[:width],
+            self._moving[:width],
+        )
+        ux, uy = self._ux[:width], self._uy[:width]
+        cos, sin = self._cos[lo:hi], self._sin[lo:hi]
+        np.multiply(vx, cos, out=dot)
+        np.multiply(vy, sin, out=scratch)
+        dot += scratch
+        _norm(vx, vy, speed, scratch)
+        np.less(dot, 0.0, out=flip)
+        sign.fill(1.0)
+        sign[flip] = -1.0
+        np.multiply(vx, sign, out=ux)
+        np.multiply(vy, sign, out=uy)
+        block_steer, block_rim = steer[lo:hi], rim[lo:hi]
+        np.arctan2(uy, ux, out=block_steer)
+        # atan2 rounds to -pi for uy in [-1e-16 |ux|, -0.0]; REP 103 wants +pi there.
+        np.less_equal(block_steer, -np.pi, out=flip)
+        block_steer[flip] = np.pi
+        np.multiply(speed, sign, out=block_rim)
+        np.less(speed, self.steer_hold_speed, out=held)
+        np.logical_not(held, out=moving)
+        if held.any():
+            block_steer[held] = self.steer_angle[lo:hi][held]
+            block_rim[held] = dot[held]
+        # The new unit vectors; held cells keep theirs.
+        np.divide(ux, speed, out=cos, where=moving)
+        np.divide(uy, speed, out=sin, where=moving)
+        return float(speed.max()) if width else 0.0
+
+    def _finish(self, steer: FloatArray, rim: FloatArray, fastest: float) -> CellCommands:
+        self.steer_angle = steer
+        scale = self.max_wheel_speed / fastest if fastest > self.max_wheel_speed else 1.0
+        rim *= scale / self.wheel_radius
+        return CellCommands(steer_angle=steer, wheel_rate=rim, scale=scale)

@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 
 from fadm_control.config import CellLayout
 from fadm_control.law import (
+    BLOCK,
+    CommandMapper,
     Gains,
-    actuator_commands,
     cell_velocities,
     pose_error,
     steer_and_speed,
@@ -116,15 +117,16 @@ def test_paper_law_centre_motion_is_not_the_gradient() -> None:
     assert (vx[0], vy[0]) != pytest.approx((-GAINS.k1 * 0.4, GAINS.k2 * 0.4))
 
 
-def _commands(vx, vy, previous, hold=0.0, limit=10.0, radius=0.03):
-    return actuator_commands(
-        np.asarray(vx, float),
-        np.asarray(vy, float),
-        np.asarray(previous, float),
+def _commands(vx, vy, previous, hold=1e-12, limit=10.0, radius=0.03):
+    previous = np.asarray(previous, float)
+    mapper = CommandMapper(
+        previous.size,
         steer_hold_speed=hold,
         max_wheel_speed=limit,
         wheel_radius=radius,
+        initial_steer=previous,
     )
+    return mapper.from_velocities(np.asarray(vx, float), np.asarray(vy, float))
 
 
 def test_wheel_reverses_instead_of_turning_more_than_90_degrees() -> None:
@@ -183,3 +185,33 @@ def test_mapping_invariants(cells, limit) -> None:
     np.testing.assert_allclose(
         rim[moving] * np.sin(out.steer_angle[moving]), out.scale * vy[moving], atol=1e-9
     )
+
+
+def test_blocks_of_a_large_table_agree_with_the_formula() -> None:
+    # More cells than one cache block: the blocked path must equal the plain formulas.
+    n = 2 * BLOCK + 123
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(-20, 20, n), rng.uniform(-20, 20, n)
+    previous = rng.uniform(-math.pi, math.pi, n)
+    pose, goal = (1.0, -2.0, 2.0), (0.0, 0.5, -0.3)
+
+    def mapper() -> CommandMapper:
+        return CommandMapper(
+            n, steer_hold_speed=1e-3, max_wheel_speed=0.5, wheel_radius=0.03, initial_steer=previous
+        )
+
+    fast = mapper().from_motion(x, y, pose, goal, GAINS, "object_centred")
+    reference = mapper().from_velocities(*cell_velocities(x, y, pose, goal, GAINS, "object_centred"))
+    np.testing.assert_array_equal(fast.steer_angle, reference.steer_angle)
+    np.testing.assert_array_equal(fast.wheel_rate, reference.wheel_rate)
+    assert fast.scale == reference.scale < 1.0
+
+
+def test_state_carries_over_between_updates() -> None:
+    # The second call flips relative to the first call's output, not the initial steer.
+    mapper = CommandMapper(1, steer_hold_speed=1e-6, max_wheel_speed=10.0, wheel_radius=1.0)
+    first = mapper.from_velocities(np.array([0.0]), np.array([1.0]))
+    assert first.steer_angle[0] == pytest.approx(math.pi / 2)
+    second = mapper.from_velocities(np.array([-1.0]), np.array([-0.1]))  # 96 degrees from +y
+    assert second.steer_angle[0] == pytest.approx(math.atan2(0.1, 1.0))
+    assert second.wheel_rate[0] < 0
