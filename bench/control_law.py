@@ -23,6 +23,7 @@ import os
 import platform
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -149,8 +150,8 @@ def run(sizes: list[int], budget: float) -> dict[str, Any]:
                 np.array(loop_command(xs, ys, ps)).T, [fresh.steer_angle, fresh.wheel_rate]
             )
             loop_repeats = max(3, repeats // 20)
-            row["loop_law"] = timed(lambda xs=xs, ys=ys: loop_law(xs, ys), loop_repeats)
-            row["loop_command"] = timed(lambda xs=xs, ys=ys, ps=ps: loop_command(xs, ys, ps), loop_repeats)
+            row["loop_law"] = timed(partial(loop_law, xs, ys), loop_repeats)
+            row["loop_command"] = timed(partial(loop_command, xs, ys, ps), loop_repeats)
         for key, nbytes in (("law", LAW_BYTES), ("command", COMMAND_BYTES)):
             floor = nbytes / bandwidth
             row[key]["ns_per_cell"] = row[key]["median_s"] / n * 1e9

@@ -17,7 +17,7 @@ plate's potential energy F(plane) = 1/2 sum max(0, plane_i)^2 - m g plane(centre
 Rule, deterministic: first the bilateral solution over every touching wheel (a 2x2 solve about
 the wheels' mean); when no wheel would pull, that is the answer. Next the bilateral solution
 over the wheels that push, accepted when it is exact: they all still push and the plane is
-not above zero at the dropped ones (the optimality conditions of the minimisation below).
+not above zero at the dropped ones (the optimality conditions of the minimisation above).
 Otherwise Newton's method on F from the first solution: each iteration drops the wheels that
 would pull, re-admits those the plate would push into, re-solves the balance over that set,
 and takes the exact minimiser of F along the step (F is convex and piecewise quadratic along
@@ -26,7 +26,9 @@ set is right). Every path gives the same, unique forces.
 
 Unsupported, with a reason and all forces zero, when fewer than three wheels touch, the
 touching wheels are collinear, the centre of mass is not strictly inside the support polygon
-(the convex hull of the touching wheels), or the wheels that end up carrying are collinear.
+(the convex hull of the touching wheels), or the wheels that end up carrying are collinear
+(possible even with the centre of mass inside: the plate then balances on a line). Newton
+failing to converge within MAX_NEWTON_STEPS would also be reported so; it has not been seen.
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ from fadm_control.config import CellLayout, ObjectSpec
 # the square of it is compared with an eigenvalue ratio, which rounding resolves to ~1e-16.
 COLLINEAR_TOLERANCE = 1e-6
 # rad: the centre of mass must see no gap wider than pi minus this between the touching wheels;
-# at a distance L from the wheels that is an inward margin of about 1e-9 L.
+# at a distance L from the wheels that is an inward margin of about 1e-9 L. Likewise the quick
+# answers need every carrying wheel to carry more than this fraction of the mean load.
 EDGE_TOLERANCE = 1e-9
 # Newton stops when force and moment balance hold to this fraction of the weight.
 BALANCE_TOLERANCE = 1e-12
@@ -91,7 +94,7 @@ class Footprint:
         cos, sin = math.cos(yaw), math.sin(yaw)
         normals = [(nx * cos - ny * sin, nx * sin + ny * cos) for nx, ny in self._normals]
         offsets = [d + nx * x + ny * y for d, (nx, ny) in zip(self._offsets, normals, strict=True)]
-        return np.all(points @ np.array(normals).T <= offsets, axis=1)
+        return (points @ np.array(normals).T <= offsets).all(axis=1)
 
 
 @dataclass(frozen=True)
@@ -116,7 +119,9 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
         raise ValueError(f"centre must have shape (2,), got {com.shape}")
     if not (math.isfinite(weight) and weight > 0.0):
         raise ValueError(f"weight must be finite and > 0, got {weight!r}")
-    if not math.isfinite(float(wheels.sum()) + float(com.sum())):
+    offsets = wheels - com
+    # A NaN or infinity among the wheels shows in the sum of their offsets.
+    if not (math.isfinite(float(offsets.sum())) and all(map(math.isfinite, com.tolist()))):
         raise ValueError("points and centre must be finite")
     count = wheels.shape[0]
     none = np.zeros(count)
@@ -124,7 +129,7 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
         return SupportForces(
             none, False, f"only {count} wheel(s) touch the object; it needs three not in a line"
         )
-    plane = _balanced_plane(wheels, wheels, com, weight)
+    plane = _balanced_plane(offsets, offsets, weight)
     if plane is None:
         return SupportForces(none, False, f"the {count} wheels touching the object are collinear")
     # Every wheel pushes: the weight is a strictly positive mix of non-collinear wheels, so the
@@ -137,10 +142,10 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
     # not above zero, the others push).
     carrying = plane > 0.0
     if np.count_nonzero(carrying) >= 3:
-        retry = _balanced_plane(wheels[carrying], wheels, com, weight)
+        retry = _balanced_plane(offsets[carrying], offsets, weight)
         if retry is not None and retry[carrying].min() > margin and retry[~carrying].max() <= 0.0:
             return SupportForces(np.where(carrying, retry, 0.0), True, "")
-    outside = _outside_support(wheels - com, com)
+    outside = _outside_support(offsets, com)
     if outside:
         return SupportForces(none, False, outside)
     # Newton works on (1, X/L, Y/L) about the wheels' mean, L their RMS spread, to keep its 3x3
@@ -159,23 +164,27 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
     return SupportForces(forces, True, "")
 
 
-def _balanced_plane(
-    carriers: NDArray, wheels: NDArray, centre: NDArray, weight: float
-) -> NDArray[np.float64] | None:
-    """Forces (N) at `wheels` of the plane N = W/k + b X + c Y over the k `carriers` that balances
-    `weight` at `centre`, X and Y relative to the carriers' mean; None if the carriers are collinear.
+def _balanced_plane(carriers: NDArray, wheels: NDArray, weight: float) -> NDArray[np.float64] | None:
+    """Forces (N) at `wheels` of the plane over the k `carriers` that balances `weight` at the
+    centre of mass; None if the carriers are collinear. Positions (m) are relative to the centre.
 
-    About that mean X and Y sum to zero, so force balance fixes W/k, and moment balance about the
-    centre of mass is the 2x2 system [[Sxx, Sxy], [Sxy, Syy]] (b, c) = W (centre - mean).
+    With X, Y about the carriers' mean M the plane is N = W/k + (b, c) . (X, Y): X and Y sum to
+    zero, so force balance fixes W/k, and moment balance about the centre of mass is the 2x2
+    system [[Sxx, Sxy], [Sxy, Syy]] (b, c) = -W M.
     """
-    mean = carriers.mean(axis=0)
-    sxx, sxy, syy = _second_moments(carriers - mean)
+    count = carriers.shape[0]
+    sx, sy = carriers.sum(axis=0).tolist()
+    (sxx, sxy), (_, syy) = (carriers.T @ carriers).tolist()
+    mx, my = sx / count, sy / count
+    # Second moments about the mean, from sums about the centre of mass: the carriers sit within
+    # the object's reach of it, so the subtraction loses nothing that matters.
+    sxx, sxy, syy = sxx - sx * mx, sxy - sx * my, syy - sy * my
     if _collinear(sxx, sxy, syy):
         return None
-    ex, ey = float(centre[0] - mean[0]), float(centre[1] - mean[1])
     det = sxx * syy - sxy * sxy
-    slope = np.array([syy * ex - sxy * ey, sxx * ey - sxy * ex]) * (weight / det)
-    return (wheels - mean) @ slope + weight / carriers.shape[0]
+    b = -weight * (syy * mx - sxy * my) / det
+    c = -weight * (sxx * my - sxy * mx) / det
+    return wheels @ np.array([b, c]) + (weight / count - b * mx - c * my)
 
 
 def _second_moments(centred: NDArray) -> tuple[float, float, float]:

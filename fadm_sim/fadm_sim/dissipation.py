@@ -16,19 +16,29 @@ weighted median, passing every breakpoint at which D still falls). The dual cert
 in [-w_j, w_j], sum_j u_j a_j = 0, u_j = w_j sign(r_j) wherever the residual r_j != 0; then
 -sum_j u_j b_j is a lower bound equal to D(t), so t is optimal. It is returned with the answer.
 
+A warm start (the previous answer's vertex and dual signs) replaces the least-squares start
+and the line searches when the rows change little between calls, as between physics steps.
+
 Degenerate cases, each with a deterministic rule:
 - Rows of zero weight (wheels carrying nothing) are ignored.
 - Fewer than three independent rows: no row resists motion along the remaining directions,
   and the twist has no component along them (e.g. mu_lateral = 0 with parallel wheels: no
   sideways drift).
-- Compatible wheels (every least-squares residual within COMPATIBLE_TOLERANCE of the largest
-  weighted speed): the least-squares twist is the exact rigid motion; dissipation 0.
-- Ties and non-unique minimisers: the speeds b_j are shifted by a fixed, deterministic
+- Compatible wheels (every residual of the least-squares solution, or of the warm-start
+  vertex, within COMPATIBLE_TOLERANCE of the largest weighted speed): that twist is the exact
+  rigid motion, returned with dissipation 0.
+- Degenerate vertices (more than three rows exactly satisfied; common: at t = 0 every lateral
+  row is): a zero residual keeps the sign it was last taken to have, and the walk pivots in
+  place, changing those signs, until the certificate holds. Should it pivot in place more
+  times than there are rows (a cycle), it walks on with the speeds b_j shifted by a fixed
   perturbation (PERTURBATION times the largest weighted speed, a golden-ratio sequence over
-  the rows) while choosing the vertex, which makes every vertex non-degenerate and ties
-  impossible; the twist is then recomputed from the unperturbed rows of that vertex, and the
-  walk resumes on the unperturbed rows should the certificate not hold for them. When several
-  twists are optimal the one returned is thus an optimal vertex fixed by the input alone.
+  the rows), under which no vertex is degenerate, then finishes on the true speeds.
+- Ties and non-unique minimisers: the answer is the first optimal vertex the walk reaches.
+  A flat stretch of a line search ends at its lower breakpoint, the leaving row is the one of
+  largest dual excess and the entering one the nearest breakpoint that stops the descent,
+  ties going to the lowest row index. Without a warm start the answer is thus a function of
+  (a, b, w) alone; with one, the minimum is the same but, if several twists attain it, which
+  one is returned may depend on the start.
 """
 
 from __future__ import annotations
@@ -66,7 +76,7 @@ class L1Solution:
     value: float  # the minimum; for wheels the dissipated power (W)
     dual: NDArray[np.float64]  # (m,) u: |u_j| <= w_j, sum u_j a_j = 0, u_j = w_j sign(r_j) where r_j != 0
     gap: float  # value minus the dual lower bound -sum u_j b_j: >= 0, ~0 at the optimum
-    compatible: bool  # the rows are satisfied exactly (least-squares fast path)
+    compatible: bool  # every row is satisfied exactly (the fast path); then dual is 0 and basis ()
     iterations: int  # simplex pivots after the first vertex
     basis: tuple[int, ...]  # rows (indices into a) exactly satisfied at the returned vertex
 
@@ -164,6 +174,7 @@ def weighted_l1(
 def _minimise(
     a: NDArray, b: NDArray, w: NDArray, start: Sequence[int] | None, signs: NDArray | None
 ) -> L1Solution:
+    """`weighted_l1` on arrays of checked shapes and non-negative weights."""
     # One sum finds any NaN or infinity in a, and b . w any in b or w (inf * 0 is NaN too).
     if not math.isfinite(float(a.sum()) + float(b @ w)):
         raise ValueError("rows, speeds and weights must be finite")
@@ -215,13 +226,17 @@ def _minimise(
     if walk.compatible:
         return L1Solution(walk.x, 0.0, dual, 0.0, True, pivots, ())
 
-    value = float(np.abs(walk.residual[:real]).sum())
     multiplier = walk.side
-    multiplier[walk.basis] = np.clip(walk.basic_dual, -1.0, 1.0)
-    dual[kept] = multiplier[:real] * w
+    multiplier[walk.basis] = [min(1.0, max(-1.0, u)) for u in walk.basic_dual.tolist()]
+    if real == m and speeds.size == m:
+        dual, basis_rows, residual = multiplier * w, tuple(walk.basis), walk.residual
+    else:
+        dual[kept] = multiplier[:real] * w
+        basis_rows = tuple(int(kept[j]) for j in walk.basis if j < real)
+        residual, multiplier, speeds = walk.residual[:real], multiplier[:real], speeds[:real]
+    value = float(np.abs(residual).sum())
     # The dual lower bound is -u . b; pinning rows have b = 0 and add nothing.
-    gap = value + float(multiplier[:real] @ speeds[:real])
-    basis_rows = tuple(int(kept[j]) for j in walk.basis if j < real)
+    gap = value + float(multiplier @ speeds)
     return L1Solution(walk.x, value, dual, gap, False, pivots, basis_rows)
 
 
@@ -237,7 +252,8 @@ def _start_basis(start: Sequence[int] | None, kept: NDArray, rows: NDArray) -> l
     """`start` as positions among the kept rows, if it names three independent kept rows."""
     if start is None or len(start) != 3:
         return None
-    if kept.size == rows.shape[0] == kept[-1] + 1:
+    if int(kept[-1]) + 1 == kept.size:
+        # Every row kept: positions are the row numbers.
         basis = [int(j) for j in start]
         if min(basis) < 0 or max(basis) >= kept.size:
             return None
@@ -407,7 +423,8 @@ def _walk(
         leaving = int(np.argmax(excess))
         surplus = float(excess[leaving]) - 1.0
         if surplus <= DUAL_TOLERANCE or pivots == limit or stalls == stall:
-            x = edges @ target[basis]
+            if pivots:
+                x = edges @ target[basis]
             return _Walk(surplus <= DUAL_TOLERANCE, False, basis, side, x, residual, basic_dual, pivots)
         # Row `leaving` goes to the side of its dual's sign, where D falls at rate `surplus`.
         sign = 1.0 if basic_dual[leaving] > 0.0 else -1.0

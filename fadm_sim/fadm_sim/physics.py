@@ -85,10 +85,10 @@ class ObjectPhysics:
         where = as_pose(pose)
         where[2] = _wrapped(float(where[2]))
         self.pose = where
-        # The last step's touching cells, vertex rows and dual: while the same cells touch, the
+        # The last step's contacts (as bytes), vertex rows and dual: while the same cells touch, the
         # next step's solver starts from that vertex (between small steps the wheels that pin
         # the motion rarely change), taking zero residuals to have the signs of that dual.
-        self._touching = np.zeros(0, dtype=np.intp)
+        self._contacts = b""
         self._basis: tuple[int, ...] = ()
         self._dual = np.zeros(0)
 
@@ -109,7 +109,8 @@ class ObjectPhysics:
             )
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        if not math.isfinite(float(direction.sum()) + float(speed.sum())):
+        # One product finds any NaN or infinity in either (inf * 0 is NaN as well).
+        if not math.isfinite(float(direction @ speed) + float(direction.sum())):
             raise ValueError("rolling_direction and rim_speed must be finite")
         support = self._contact.support(self.pose)
         if not support.supported:
@@ -118,7 +119,8 @@ class ObjectPhysics:
                 np.zeros(3), 0.0, support.contacts, support.normal_forces, False, support.reason
             )
         touching = np.flatnonzero(support.contacts)
-        warm = bool(self._basis) and np.array_equal(touching, self._touching)
+        contacts = support.contacts.tobytes()
+        warm = bool(self._basis) and contacts == self._contacts
         solution = object_twist(
             self._cells[touching],
             self.pose[:2],
@@ -130,6 +132,6 @@ class ObjectPhysics:
             self._basis if warm else None,
             self._dual if warm else None,
         )
-        self._touching, self._basis, self._dual = touching, solution.basis, solution.dual
+        self._contacts, self._basis, self._dual = contacts, solution.basis, solution.dual
         self.pose = integrate_twist(self.pose, solution.x, dt)
         return StepResult(solution.x, solution.value, support.contacts, support.normal_forces, True, "")
