@@ -17,7 +17,8 @@ def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
 
 def wrap_scalar(angle: float) -> float:
     """One angle in rad wrapped to (-pi, pi], without numpy's per-call cost."""
-    wrapped = math.pi - math.fmod(math.fmod(math.pi - angle, 2.0 * math.pi) + 2.0 * math.pi, 2.0 * math.pi)
+    # IEEE remainder is exact, so an angle already in range comes back unchanged.
+    wrapped = math.remainder(angle, 2.0 * math.pi)
     return math.pi if wrapped <= -math.pi else wrapped
 
 

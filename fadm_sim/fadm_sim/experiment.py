@@ -56,7 +56,7 @@ class Result:
     measured: NDArray[np.float64]  # (m, 4): exposure time (s), x, y, yaw as the camera saw it
     wall_time: float  # s from the first to the last true pose
     tolerance: tuple[float, float]  # (m, rad) used for the settling time
-    sim_diagnostics: dict[str, str] = field(default_factory=dict)
+    cpu_seconds: dict[str, float] = field(default_factory=dict)  # per node, over the whole run
 
     @property
     def sim_time(self) -> float:
@@ -103,6 +103,7 @@ class Result:
             "sim_time_s": self.sim_time,
             "wall_time_s": self.wall_time,
             "real_time_factor": self.real_time_factor,
+            "cpu_seconds": self.cpu_seconds,
         }
 
 
@@ -169,11 +170,19 @@ def run_experiment(
 
             graph.wait(finished, wall_timeout or 60.0 + 2.0 * duration, f"{duration:g} s of sim time")
             wall_time = time.monotonic() - wall_start
+            cpu = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
         finally:
             probe.close()
     tolerance = _tolerance(controller_overrides)
     return Result(
-        law, start, goal, _poses(truth.snapshot()), _poses(measured.snapshot()), wall_time, tolerance
+        law,
+        start,
+        goal,
+        _poses(truth.snapshot()),
+        _poses(measured.snapshot()),
+        wall_time,
+        tolerance,
+        {name: seconds for name, seconds in cpu.items() if seconds is not None},
     )
 
 

@@ -32,3 +32,8 @@ def test_yaw_of_any_scaled_quaternion(yaw: float, scale: float) -> None:
     q = np.array(quaternion_from_yaw(yaw)) * scale
     assert math.cos(yaw_from_quaternion(*q)) == pytest.approx(math.cos(yaw), abs=1e-12)
     assert math.sin(yaw_from_quaternion(*q)) == pytest.approx(math.sin(yaw), abs=1e-12)
+
+
+@given(st.floats(-math.pi, math.pi, exclude_min=True))
+def test_scalar_wrap_leaves_angles_in_range_unchanged(angle: float) -> None:
+    assert wrap_scalar(angle) == angle
