@@ -38,12 +38,13 @@ sim:
     initial_pose: [0.4, -0.4, 2.6]  # x (m), y (m), yaw (rad): the paper's experiment
     initial_steer: 0.0              # rad, every cell
     actuators: internal             # internal: cells modelled from cell_commands; external: from cell_states
-    physics_rate_hz: 200.0          # integration steps per simulated second
+    physics_rate_hz: 100.0          # integration steps per simulated second (exact SE(2) steps)
     lockstep: true                  # wait for the controller's answer to each pose (deterministic)
     lockstep_timeout: 2.0           # s of wall time to wait for that answer before going on
     real_time_factor: 0.0           # 0: as fast as possible; 1: paced to the wall clock
     start_paused: false             # wait for sim/pause false before the clock starts
     command_timeout: 0.2            # s, wheels stop when no valid command came for this long
+    command_delay: 0.01             # s from a camera frame's publication until the command answering it acts
     pose_rate_hz: 50.0              # camera frame rate
     pose_latency: 0.02              # s, exposure to publication
     pose_noise_xy: 0.0003           # m, standard deviation per axis

@@ -16,12 +16,15 @@ from collections import Counter
 from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
+from visualization_msgs.msg import MarkerArray
 
 from fadm_control.config import ControllerConfig
 from fadm_control.controller import Controller, Decision
+from fadm_control.markers import MARKERS_PERIOD, controller_view
 from fadm_control.messages import (
     Health,
     JointCodec,
@@ -60,8 +63,12 @@ class ControllerNode(Node):
         self.create_subscription(PoseStamped, "object_pose", self._on_pose, STREAM_SUBSCRIBE_QOS)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, GOAL_QOS)
         self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
-        self._last_publish = -math.inf
+        self._last_pose_answer = -math.inf
         self.create_timer(1.0, self._publish_diagnostics)
+        self._markers = self.create_publisher(MarkerArray, "markers", 5)
+        self.create_timer(
+            MARKERS_PERIOD, self._publish_markers, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self.get_logger().info(
             f"{config.shared.layout.count} cells, law {config.law}, "
             f"k = ({config.k1:g}, {config.k2:g}, {config.k3:g}), {config.rate_hz:g} Hz"
@@ -93,6 +100,7 @@ class ControllerNode(Node):
         if fault is not None:
             self._reject("pose", fault)
         self._pose_stamp = msg.header.stamp
+        self._last_pose_answer = now_seconds(self)
         self._publish()
 
     def _on_goal(self, msg: PoseStamped) -> None:
@@ -110,14 +118,13 @@ class ControllerNode(Node):
         self._publish()
 
     def _on_timer(self) -> None:
-        # The timer only fills gaps: a pose that arrived within the last period was answered already.
-        if now_seconds(self) - self._last_publish >= 0.5 / self._controller.config.rate_hz:
+        # The timer fills the gaps between poses: while they come at rate_hz or faster, each
+        # was answered already and a second command would only double the traffic.
+        if now_seconds(self) - self._last_pose_answer >= 1.5 / self._controller.config.rate_hz:
             self._publish()
 
     def _publish(self) -> None:
-        now = now_seconds(self)
-        self._last_publish = now
-        decision = self._controller.update(now)
+        decision = self._controller.update(now_seconds(self))
         # Stamped with the pose the command comes from; zero before any pose, so that nothing
         # (a latency probe, the sim's lockstep) takes a stop command for an answer to a pose.
         stamp = self._pose_stamp if self._pose_stamp is not None else TimeMsg()
@@ -165,6 +172,20 @@ class ControllerNode(Node):
                 self.get_clock().now().to_msg(), {"controller": Health(level, decision.reason, values)}
             )
         )
+
+    def _publish_markers(self) -> None:
+        if self._last is not None:
+            commands, shared = self._last.commands, self._controller.config.shared
+            self._markers.publish(
+                controller_view(
+                    self.get_clock().now().to_msg(),
+                    shared,
+                    commands.steer_angle,
+                    commands.wheel_rate,
+                    self._controller.pose,
+                    self._controller.goal,
+                )
+            )
 
     def on_shutdown(self) -> None:
         """Leave every wheel commanded to stop, steering held."""

@@ -32,6 +32,7 @@ class SimConfig:
     real_time_factor: float  # 0: as fast as possible
     start_paused: bool
     command_timeout: float  # s of sim time
+    command_delay: float  # s from a frame's publication until the command answering it acts
     pose_rate_hz: float
     pose_latency: float  # s
     pose_noise_xy: float  # m, standard deviation per axis
@@ -62,6 +63,7 @@ class SimConfig:
             real_time_factor=number(params, "real_time_factor", minimum=0.0),
             start_paused=boolean(params, "start_paused"),
             command_timeout=number(params, "command_timeout", positive=True),
+            command_delay=number(params, "command_delay", minimum=0.0),
             pose_rate_hz=number(params, "pose_rate_hz", positive=True),
             pose_latency=number(params, "pose_latency", minimum=0.0),
             pose_noise_xy=number(params, "pose_noise_xy", minimum=0.0),

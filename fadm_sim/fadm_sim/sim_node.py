@@ -7,20 +7,30 @@ Out: `object_pose` (the camera: its rate,
 latency and noise), `ground_truth/object_pose`, `cell_states` (internal actuators), `/clock`
 (internal actuators: the sim owns time), `/diagnostics`.
 
-Lockstep (`lockstep: true`, internal actuators): after each camera frame the sim waits until a
-command stamped with that frame's stamp (or later) has arrived, so the trajectory depends only
-on the seed, never on how fast the machine is. It starts the clock once a `cell_commands`
-publisher is there, re-sends an unanswered frame every 0.1 s, and after `lockstep_timeout` s
-of wall time goes on without the answer (counted in diagnostics).
+With `actuators: external` the cells are real (or emulated) boards, which live in wall time:
+the sim then paces itself to the wall clock and stamps everything with it, so that a
+controller on wall time takes its poses as fresh.
+
+A command acts `command_delay` s of sim time after the publication of the camera frame it
+answers (its header stamp), as bus transfer and motor drivers would delay it; a command
+stamped zero acts at once.
+
+Lockstep (`lockstep: true`, internal actuators): the sim does not step past the moment a
+frame's answer must act until a command stamped with that frame's stamp (or later) has
+arrived, so the trajectory depends only on the seed, never on how fast the machine is; until
+then it steps on, in parallel with the controller. It starts the clock once a
+`cell_commands` publisher is there, re-sends an unanswered frame every 0.1 s, and after
+`lockstep_timeout` s of wall time goes on without the answer (counted in diagnostics).
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.executors import Executor
@@ -28,7 +38,9 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool, Trigger
+from visualization_msgs.msg import MarkerArray
 
+from fadm_control.markers import MARKERS_PERIOD, sim_view
 from fadm_control.messages import (
     Health,
     JointCodec,
@@ -43,10 +55,11 @@ from fadm_control.node_runtime import (
     STREAM_SUBSCRIBE_QOS,
     declare_parameters,
     load_config,
+    now_seconds,
     run,
 )
 from fadm_sim.sim_config import SimConfig
-from fadm_sim.world import Simulation, Tick
+from fadm_sim.world import TIME_TOLERANCE, Simulation, Tick
 
 RESEND_PERIOD = 0.1  # s of wall time between re-sends of an unanswered lockstep frame
 DIAGNOSTICS_PERIOD = 1.0  # s of wall time
@@ -66,10 +79,13 @@ class SimNode(Node):
         self._last_tick: Tick | None = None
         self._supported = True
         self._last_diagnostics = -np.inf
+        self._last_markers = -np.inf
         self._wall_start = time.monotonic()
+        self._epoch = 0.0  # s added to world time in every stamp (see _follow_wall_clock)
         self._pose_pub = self.create_publisher(PoseStamped, "object_pose", STREAM_PUBLISH_QOS)
         self._truth_pub = self.create_publisher(PoseStamped, "ground_truth/object_pose", STREAM_PUBLISH_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._markers = self.create_publisher(MarkerArray, "markers", 5)
         if self._internal:
             self._clock_pub = self.create_publisher(Clock, "/clock", 10)
             self._states_pub = self.create_publisher(JointState, "cell_states", STREAM_PUBLISH_QOS)
@@ -89,6 +105,15 @@ class SimNode(Node):
     @property
     def _lockstep(self) -> bool:
         return self.config.lockstep and self._internal
+
+    def _stamp(self, world_time: float) -> TimeMsg:
+        return seconds_to_stamp(world_time + self._epoch)
+
+    def _follow_wall_clock(self) -> None:
+        """External actuators: stamps are wall time. Called whenever world time (re)starts, as it
+        stands still while paused and the boards' time does not."""
+        if not self._internal:
+            self._epoch = now_seconds(self) - self.world.time
 
     def _reconfigure(self, config: SimConfig) -> None:
         # Only what can change without rebuilding the world: pacing and lockstep.
@@ -113,8 +138,9 @@ class SimNode(Node):
                 "commands",
                 f"non-finite setpoints for cells {np.flatnonzero(bad).tolist()}, keeping their last",
             )
-        self.world.command(steer, wheel_rate)
-        self._answered = max(self._answered, stamp_to_seconds(msg.header.stamp))
+        stamp = stamp_to_seconds(msg.header.stamp)
+        self.world.command(steer, wheel_rate, self.world.command_effective_time(stamp))
+        self._answered = max(self._answered, stamp)
 
     def _on_states(self, msg: JointState) -> None:
         try:
@@ -155,30 +181,37 @@ class SimNode(Node):
         if self._paused:
             self.get_logger().info("paused: call sim/pause with false to start")
         while self._paused and not stop.is_set():
-            now = seconds_to_stamp(self.world.time)
+            self._follow_wall_clock()
+            now = self._stamp(self.world.time)
             if self._internal:
                 self._clock_pub.publish(Clock(clock=now))
             self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
             executor.spin_once(timeout_sec=RESEND_PERIOD)
 
-    def _publish_frame(self, tick: Tick) -> float:
-        """Publish clock, camera frames, ground truth and cell states; the newest frame's stamp."""
-        now = seconds_to_stamp(tick.time)
+    def _publish_frame(self, tick: Tick) -> list[tuple[float, PoseStamped]]:
+        """Publish clock, camera frames, ground truth and cell states; the frames (stamp, message)."""
+        now = self._stamp(tick.time)
         if self._internal:
             self._clock_pub.publish(Clock(clock=now))
-        newest = -np.inf
+        frames = []
         for exposure, pose in tick.frames:
-            self._pose_pub.publish(pose_to_msg(pose, seconds_to_stamp(exposure)))
-            newest = exposure
+            msg = pose_to_msg(pose, self._stamp(exposure))
+            self._pose_pub.publish(msg)
+            frames.append((exposure, msg))
         self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
         if self._internal:
             a = self.world.actuators
             self._states_pub.publish(
                 self._codec.states(now, a.steer_angle, a.steer_rate, a.wheel_angle, a.wheel_rate)
             )
-        return newest
+        return frames
 
-    def _await_answer(self, executor: Executor, tick: Tick, stamp: float, stop: threading.Event) -> None:
+    def _await_answer(
+        self, executor: Executor, stamp: float, frame: PoseStamped, stop: threading.Event
+    ) -> None:
+        """Spin until a command answering the frame exposed at `stamp` (s) has come; resend it meanwhile."""
+        if self.count_publishers("cell_commands") == 0:
+            return
         deadline = time.monotonic() + self.config.lockstep_timeout
         resend = time.monotonic() + RESEND_PERIOD
         while self._answered < stamp - 1e-9 and not stop.is_set():
@@ -192,7 +225,7 @@ class SimNode(Node):
                 )
                 return
             if now >= resend:
-                self._publish_frame(tick)
+                self._pose_pub.publish(frame)
                 resend = now + RESEND_PERIOD
             executor.spin_once(timeout_sec=min(deadline, resend) - now)
 
@@ -214,26 +247,57 @@ class SimNode(Node):
             self._await_controller(executor, stop)
         wall_start = time.monotonic()
         sim_start = self.world.time
+        self._follow_wall_clock()
+        # Frames whose answer must be in before the sim passes its effective time: the sim
+        # steps on while the controller thinks, for `command_delay` s of sim time.
+        unanswered: deque[tuple[float, float, PoseStamped]] = deque()
         while not stop.is_set():
             if self._paused:
                 self._hold_while_paused(executor, stop)
                 wall_start, sim_start = time.monotonic(), self.world.time
+                self._follow_wall_clock()
                 continue
+            while unanswered and unanswered[0][0] <= self.world.time + TIME_TOLERANCE:
+                _, stamp, frame = unanswered.popleft()
+                self._await_answer(executor, stamp, frame, stop)
             tick = self.world.step()
             self._last_tick = tick
             self._watch_support(tick)
             if tick.frames:
-                stamp = self._publish_frame(tick)
-                if self._lockstep and self.count_publishers("cell_commands") > 0:
-                    self._await_answer(executor, tick, stamp, stop)
+                for stamp, frame in self._publish_frame(tick):
+                    if self._lockstep:
+                        unanswered.append((self.world.command_effective_time(stamp), stamp, frame))
             rate = self.config.real_time_factor if self._internal else 1.0
             if rate > 0.0:
-                ahead = (tick.time - sim_start) / rate - (time.monotonic() - wall_start)
-                executor.spin_once(timeout_sec=max(0.0, ahead))
+                # Spin until the step is due: spin_once returns after any one callback, and at
+                # a few hundred cell_states a second a single call would let the sim run ahead.
+                due = wall_start + (tick.time - sim_start) / rate
+                executor.spin_once(timeout_sec=max(0.0, due - time.monotonic()))
+                while time.monotonic() < due and not stop.is_set():
+                    executor.spin_once(timeout_sec=due - time.monotonic())
             elif tick.frames:
                 executor.spin_once(timeout_sec=0.0)
             if time.monotonic() - self._last_diagnostics >= DIAGNOSTICS_PERIOD:
                 self._publish_diagnostics()
+            if time.monotonic() - self._last_markers >= MARKERS_PERIOD:
+                self._publish_markers(tick)
+
+    def _publish_markers(self, tick: Tick) -> None:
+        """The RViz view, wall-throttled; the cells only when the sim models them."""
+        self._last_markers = time.monotonic()
+        a = self.world.actuators
+        wheels = (
+            (a.rolling_direction(), a.rim_speed(self.config.shared.wheel_radius)) if self._internal else None
+        )
+        self._markers.publish(
+            sim_view(
+                seconds_to_stamp(tick.time),
+                self.config.shared,
+                self.world.physics.pose,
+                tick.physics.contacts,
+                wheels,
+            )
+        )
 
     def _watch_support(self, tick: Tick) -> None:
         supported = tick.physics.supported
@@ -269,7 +333,7 @@ class SimNode(Node):
         else:
             level, message = DiagnosticStatus.ERROR, f"object unsupported: {physics.reason}"
         self._diagnostics.publish(
-            diagnostics(seconds_to_stamp(tick.time), {"sim": Health(level, message, values)})
+            diagnostics(self._stamp(tick.time), {"sim": Health(level, message, values)})
         )
 
 

@@ -7,6 +7,7 @@ reproducible step for step.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,8 @@ from fadm_sim.physics import ObjectPhysics, StepResult
 from fadm_sim.sim_config import SimConfig
 
 FloatArray = NDArray[np.float64]
+# s: times this close count as equal (step times are multiples of dt, rounded).
+TIME_TOLERANCE = 1e-9
 
 
 @dataclass(frozen=True)
@@ -48,15 +51,33 @@ class Simulation:
         self.steer_target = self.actuators.steer_angle.copy()
         self.wheel_rate_target = np.zeros(count)
         self._commanded_at = np.full(count, -np.inf)
+        self._queued: deque[tuple[float, FloatArray, FloatArray]] = deque()
         self._measured_steer = self.actuators.steer_angle.copy()
         self._measured_rate = np.zeros(count)
+        self._measured_at = np.full(count, -np.inf)
 
-    def command(self, steer_angle: FloatArray, wheel_rate: FloatArray) -> None:
-        """New setpoints (rad, rad/s). NaN means no command for that field: the last valid one stays.
+    def command(
+        self, steer_angle: FloatArray, wheel_rate: FloatArray, effective_at: float | None = None
+    ) -> None:
+        """New setpoints (rad, rad/s), taking effect at sim time `effective_at` (s; now if None or past).
 
-        A cell counts as commanded when its wheel rate is given and finite; its command then
-        stays fresh for `command_timeout` s of sim time.
+        NaN means no command for that field: the last valid one stays. A cell counts as
+        commanded when its wheel rate is given and finite; its command then stays fresh for
+        `command_timeout` s of sim time.
         """
+        if effective_at is not None and effective_at > self.time + TIME_TOLERANCE:
+            self._queued.append((effective_at, steer_angle, wheel_rate))
+            return
+        self._apply(steer_angle, wheel_rate)
+
+    def command_effective_time(self, pose_stamp: float) -> float:
+        """When a command answering the camera frame exposed at `pose_stamp` (s) reaches the cells:
+        the frame's publication plus `command_delay`. 0 (no pose) means at once."""
+        if pose_stamp <= 0.0:
+            return -np.inf
+        return pose_stamp + self.config.pose_latency + self.config.command_delay
+
+    def _apply(self, steer_angle: FloatArray, wheel_rate: FloatArray) -> None:
         steer_ok = np.isfinite(steer_angle)
         rate_ok = np.isfinite(wheel_rate)
         self.steer_target = np.where(steer_ok, steer_angle, self.steer_target)
@@ -64,9 +85,14 @@ class Simulation:
         self._commanded_at = np.where(rate_ok, self.time, self._commanded_at)
 
     def measured(self, steer_angle: FloatArray, wheel_rate: FloatArray) -> None:
-        """`actuators: external`: the cells' real steer angles (rad) and wheel rates (rad/s)."""
+        """`actuators: external`: the cells' real steer angles (rad) and wheel rates (rad/s).
+
+        NaN (or a cell the message did not carry) means no news: the last measurement stays,
+        for at most `command_timeout` s.
+        """
         self._measured_steer = np.where(np.isfinite(steer_angle), steer_angle, self._measured_steer)
         self._measured_rate = np.where(np.isfinite(wheel_rate), wheel_rate, self._measured_rate)
+        self._measured_at = np.where(np.isfinite(wheel_rate), self.time, self._measured_at)
 
     def teleport(self, pose: tuple[float, float, float] | FloatArray) -> None:
         self.physics.teleport(pose)
@@ -84,21 +110,28 @@ class Simulation:
         self.steer_target = self.actuators.steer_angle.copy()
         self.wheel_rate_target = np.zeros(count)
         self._commanded_at = np.full(count, -np.inf)
+        self._queued.clear()
 
     def step(self) -> Tick:
         """Advance one physics step of 1 / physics_rate_hz s."""
+        while self._queued and self._queued[0][0] <= self.time + TIME_TOLERANCE:
+            _, steer_angle, wheel_rate = self._queued.popleft()
+            self._apply(steer_angle, wheel_rate)
         dt = self.config.dt
         wheel_radius = self.config.shared.wheel_radius
-        timed_out = self.time - self._commanded_at > self.config.command_timeout
         if self.config.actuators == "internal":
+            timed_out = self.time - self._commanded_at > self.config.command_timeout
             # As the boards' watchdog would: a stale command stops the wheel and holds the steering.
             wheel_target = np.where(timed_out, 0.0, self.wheel_rate_target)
             self.actuators.step(dt, self.steer_target, wheel_target)
             direction = self.actuators.rolling_direction()
             rim_speed = self.actuators.rim_speed(wheel_radius)
         else:
+            # A cell not heard from for command_timeout s (its driver gone) is taken as stopped,
+            # as its board's watchdog stops it, rather than extrapolated for ever.
+            timed_out = self.time - self._measured_at > self.config.command_timeout
             direction = self._measured_steer
-            rim_speed = self._measured_rate * wheel_radius
+            rim_speed = np.where(timed_out, 0.0, self._measured_rate) * wheel_radius
         result = self.physics.step(dt, direction, rim_speed)
         self._steps += 1
         # Time from the step count, not a running sum, so it does not drift.
