@@ -11,7 +11,7 @@ PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/package.xml $(p)/setup.py $(p)/set
 SOURCES := $(PACKAGES) tests bench
 RUN := . ./env.sh &&
 
-.PHONY: all demo test lint typecheck unit build bench clean
+.PHONY: all demo test lint typecheck unit build bench bench-smoke clean
 
 all: build
 
@@ -42,7 +42,13 @@ typecheck: $(VENV)/.deps
 unit: build
 	$(RUN) python -m pytest -q
 
-test: lint typecheck unit
+bench-smoke: build
+	$(RUN) python bench/run_all.py --smoke --out $(WS)/build/bench-smoke
+
+test: lint typecheck unit bench-smoke
+
+bench: build
+	$(RUN) python bench/run_all.py
 
 demo: build
 	$(RUN) python -m fadm_sim.experiment

@@ -1,0 +1,84 @@
+"""`make bench`: run every benchmark, write bench/results/results.json and results.md.
+
+Each benchmark is a script of its own that prints its table and writes JSON; this runs them
+one after the other (never two at once: they would time each other) and gathers the results.
+`--smoke` runs each at tiny sizes, only to prove the benchmarks still run (`make test` does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+# name -> (script, full arguments, smoke arguments)
+BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
+    "control_law": ("control_law.py", [], ["--sizes", "9", "100", "--budget", "0.01"]),
+    "physics_step": ("physics_step.py", [], ["--steps", "20"]),
+    "bus_cycle": ("bus_cycle.py", ["--seconds", "10"], ["--seconds", "0.5"]),
+    "sim_graph": (
+        "sim_graph.py",
+        ["--repeats", "3"],
+        ["--repeats", "1", "--duration", "2", "--laws", "paper"],
+    ),
+}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--smoke", action="store_true", help="tiny sizes: check that every benchmark runs")
+    parser.add_argument("--out", type=Path, default=HERE / "results")
+    parser.add_argument("--only", nargs="+", choices=sorted(BENCHMARKS), help="run just these")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, object] = {}
+    report = [
+        "# Benchmark results",
+        "",
+        f"Run {time.strftime('%Y-%m-%d %H:%M:%S')}{' (smoke)' if args.smoke else ''}.",
+    ]
+    failed = []
+    for name in args.only or BENCHMARKS:
+        script, full, smoke = BENCHMARKS[name]
+        json_path = args.out / f"{name}.json"
+        command = [
+            sys.executable,
+            str(HERE / script),
+            *(smoke if args.smoke else full),
+            "--json",
+            str(json_path),
+        ]
+        print(f"== {name}: {' '.join(command[1:])}", flush=True)
+        run = subprocess.run(command, capture_output=True, text=True, check=False)
+        print(run.stdout, end="", flush=True)
+        if run.returncode != 0:
+            print(run.stderr, file=sys.stderr)
+            failed.append(name)
+            continue
+        results[name] = json.loads(json_path.read_text())
+        report += [
+            "",
+            f"## {name}",
+            "",
+            f"`python bench/{script} {' '.join(full)}`",
+            "",
+            "```",
+            run.stdout.strip(),
+            "```",
+        ]
+    (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    (args.out / "results.md").write_text("\n".join(report) + "\n")
+    print(f"results in {args.out}/results.md and results.json")
+    if failed:
+        print(f"benchmarks that failed: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
