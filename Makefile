@@ -11,7 +11,7 @@ PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/package.xml $(p)/setup.py $(p)/set
 SOURCES := $(PACKAGES) tests bench
 RUN := . ./env.sh &&
 
-.PHONY: all demo test lint typecheck unit build bench bench-smoke clean
+.PHONY: all demo test lint typecheck unit build bench bench-smoke hil bench-hil clean
 
 all: build
 
@@ -49,6 +49,12 @@ test: lint typecheck unit bench-smoke
 
 bench: build
 	$(RUN) python bench/run_all.py
+
+hil: build
+	$(RUN) python -m fadm_drivers.hil
+
+bench-hil: build
+	$(RUN) python bench/hil_latency.py
 
 demo: build
 	$(RUN) python -m fadm_sim.experiment

@@ -45,11 +45,14 @@ from fadm_drivers.pty_bus import PtyBoardEmulator  # noqa: E402
 
 
 def serve_boards(link: str, board_ids: list[int], limits: ActuatorLimits, control: Connection) -> None:
-    """Child process: emulate the boards on `link` until told to stop; send back the command stamps."""
-    stamps: list[tuple[int, float]] = []  # board id, monotonic time it applied a command
+    """Child process: emulate the boards on `link` until told to stop; send back the command stamps.
+
+    Also used by bench/hil_latency.py, which tells its commands apart by their wheel rate.
+    """
+    stamps: list[tuple[int, float, float]] = []  # board id, monotonic time it applied a command, wheel rad/s
 
     def applied(board_id: int, _seq: int) -> None:
-        stamps.append((board_id, time.monotonic()))
+        stamps.append((board_id, time.monotonic(), bus.boards[board_id].wheel_target))
 
     bus = EmulatedBus(board_ids, limits, on_command=applied)
     with PtyBoardEmulator(link, bus, period_s=0.001):
@@ -97,7 +100,7 @@ def measure(seconds: float, board_count: int, baudrate: int, reply_timeout: floa
                     )
                     k += 1
             parent.send("stop")
-            stamps: list[tuple[int, float]] = parent.recv() if parent.poll(30.0) else []
+            stamps: list[tuple[int, float, float]] = parent.recv() if parent.poll(30.0) else []
         finally:
             boards.join(timeout=10.0)
             if boards.is_alive():
@@ -105,7 +108,7 @@ def measure(seconds: float, board_count: int, baudrate: int, reply_timeout: floa
 
     starts = [c[0] for c in cycles]
     latencies: dict[int, list[float]] = {board_id: [] for board_id in board_ids}
-    for board_id, stamp in stamps:
+    for board_id, stamp, _ in stamps:
         index = bisect.bisect_right(starts, stamp) - 1
         if index >= 0 and stamp <= cycles[index][1]:  # applied within that cycle
             latencies[board_id].append(stamp - starts[index])

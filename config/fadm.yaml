@@ -53,3 +53,31 @@ sim:
     mu_lateral: 0.8                 # friction across it
     steer_offset_std: 0.0           # rad, per-cell steering misalignment (Theorem III.1's delta)
     seed: 1
+
+serial_driver:
+  ros__parameters:
+    autostart: true                 # configure and activate at start-up (else: the ~/change_state service)
+    port: /dev/ttyUSB0              # device path or pyserial URL of the cells' RS-485 bus
+    baudrate: 1000000               # 8N1 (fadm_drivers/PROTOCOL.md, section 1)
+    # cells (int array): the cells this driver serves, default every cell;
+    # board_ids (int array, as long as cells): their boards' ids, default cell k -> id k + 1.
+    cycle_rate_hz: 100.0            # least bus cycles per second; every new command also starts one
+    reply_timeout: 0.005            # s to wait for each board's reply
+    retries: 1                      # extra attempts per cycle for boards that did not answer
+    command_timeout: 0.1            # s, an older command is stale: wheels stop, steering held
+    watchdog_ms: 200                # set into every board: it stops itself when the driver goes quiet
+# Several buses: one driver per bus, renamed with `-r __node:=serial_driver_a`; it takes the
+# serial_driver section above as defaults, then its own section (serial_driver_a:) or
+# `-p serial_driver_a:<name>:=<value>` on top (see README, The hardware path).
+
+board_emulator:
+  ros__parameters:
+    link: /tmp/fadm_bus             # symlink made to the emulator's pseudo-terminal
+    # cells, board_ids (int arrays): the boards it emulates, as for serial_driver.
+    period_s: 0.001                 # s between physics steps of the emulated boards
+    seed: 0                         # of the fault-injection RNG
+    # Fault injection; these change at run time (ros2 param set):
+    drop_fraction: 0.0              # of replies lost on the wire
+    corrupt_fraction: 0.0           # of replies with 1 to 3 bits flipped
+    # silent_boards (int array): board ids cut off the bus.
+    disconnect_for: 1.0             # s the port stays away after a board_emulator/disconnect call

@@ -17,6 +17,9 @@ setup(
     description="FADM serial driver for the cell boards, their wire protocol, and a board emulator",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [],
+        "console_scripts": [
+            "serial_driver = fadm_drivers.serial_driver_node:main",
+            "board_emulator = fadm_drivers.board_emulator_node:main",
+        ],
     },
 )

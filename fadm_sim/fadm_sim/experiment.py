@@ -9,6 +9,10 @@ The graph is the one a user runs: `sim` with config/fadm.yaml, `controller` with
 config/fadm.yaml and `use_sim_time: true`. The controller is given its goal before the sim
 starts, and the sim starts paused until the recorder hears it, so that the whole run is
 recorded and, in lockstep, the same seed gives the same trajectory.
+
+Hardware in the loop (`hardware`: board emulators and serial drivers, see fadm_drivers.hil):
+those nodes start first, the sim runs with `actuators: external` and the controller on wall
+time, as the boards do; times in the Result then count from the moment the sim starts.
 """
 
 from __future__ import annotations
@@ -28,13 +32,14 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from numpy.typing import NDArray
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
-from fadm_control.config import ControllerConfig, node_defaults
+from fadm_control.config import ControllerConfig, SharedConfig, node_defaults
 from fadm_control.graph import Graph, NodeSpec, isolated_environment
 from fadm_control.law import pose_error
-from fadm_control.messages import pose_from_msg, pose_to_msg, seconds_to_stamp, stamp_to_seconds
-from fadm_control.node_runtime import GOAL_QOS, LATCHED_QOS
+from fadm_control.messages import JointCodec, pose_from_msg, pose_to_msg, seconds_to_stamp, stamp_to_seconds
+from fadm_control.node_runtime import GOAL_QOS, LATCHED_QOS, STREAM_SUBSCRIBE_QOS
 from fadm_control.probe import Probe
 from fadm_sim.plots import figure5
 
@@ -57,6 +62,7 @@ class Result:
     wall_time: float  # s from the first to the last true pose
     tolerance: tuple[float, float]  # (m, rad) used for the settling time
     cpu_seconds: dict[str, float] = field(default_factory=dict)  # per node, over the whole run
+    mode: str = "sim"  # or "HIL": hardware in the loop
 
     @property
     def sim_time(self) -> float:
@@ -94,6 +100,7 @@ class Result:
 
     def summary(self) -> dict[str, Any]:
         return {
+            "mode": self.mode,
             "law": self.law,
             "start": self.start,
             "goal": self.goal,
@@ -107,9 +114,29 @@ class Result:
         }
 
 
-def _poses(messages: Sequence[PoseStamped]) -> NDArray[np.float64]:
-    rows = [(stamp_to_seconds(m.header.stamp), *pose_from_msg(m)) for m in messages]
-    return np.array(rows, dtype=float).reshape(-1, 4)
+def _poses(messages: Sequence[PoseStamped], origin: float = 0.0) -> NDArray[np.float64]:
+    """(k, 4): time (s) since `origin`, x, y, yaw; poses from before `origin` left out."""
+    rows = [(stamp_to_seconds(m.header.stamp) - origin, *pose_from_msg(m)) for m in messages]
+    poses = np.array(rows, dtype=float).reshape(-1, 4)
+    return poses[poses[:, 0] >= 0.0]
+
+
+def _start_hardware(graph: Graph, probe: Probe, hardware: Sequence[NodeSpec]) -> None:
+    """Start `hardware` and wait until `cell_states` has reported every cell."""
+    count = SharedConfig.from_params(node_defaults("sim")).layout.count
+    codec = JointCodec(count)
+    seen = np.zeros(count, dtype=bool)
+
+    def on_states(msg: JointState) -> None:
+        seen[:] |= codec.unpack(msg)[4]
+
+    subscription = probe.node.create_subscription(JointState, "cell_states", on_states, STREAM_SUBSCRIBE_QOS)
+    try:
+        for spec in hardware:
+            graph.start(spec)
+        graph.wait(lambda: bool(seen.all()), 60.0, "cell_states of every cell from the hardware")
+    finally:
+        probe.node.destroy_subscription(subscription)
 
 
 def run_experiment(
@@ -123,15 +150,24 @@ def run_experiment(
     echo: Any = None,
     log_path: Path | None = None,
     wall_timeout: float | None = None,
+    hardware: Sequence[NodeSpec] = (),
 ) -> Result:
     """Run `sim` + `controller` from `start` to `goal` for `duration` s of sim time.
 
     `teleports`: (sim time, pose) disturbances, sent on `sim/set_object_pose` once the sim
-    clock passes each time. Every process is ended before this returns, whatever happens.
+    clock passes each time. `hardware`: nodes that publish `cell_states` for every cell (the
+    hardware in the loop); the run is then in wall time. Every process is ended before this
+    returns, whatever happens.
     """
     env = isolated_environment()
-    controller_params = {"use_sim_time": True, "law": law, **(controller_overrides or {})}
-    sim_params = {"initial_pose": list(start), "start_paused": True, **(sim_overrides or {})}
+    wall_clock = bool(hardware)
+    controller_params = {"law": law, **(controller_overrides or {})}
+    sim_params: dict[str, Any] = {"initial_pose": list(start), "start_paused": True}
+    if wall_clock:
+        sim_params["actuators"] = "external"
+    else:
+        controller_params = {"use_sim_time": True, **controller_params}
+    sim_params.update(sim_overrides or {})
     pending = sorted(teleports)
     with Graph(env, echo=echo, log_path=log_path) as graph:
         probe = Probe(int(env["ROS_DOMAIN_ID"]), name="experiment")
@@ -141,6 +177,8 @@ def run_experiment(
             accepted = probe.subscribe(PoseStamped, "controller/goal", LATCHED_QOS)
             goal_pub = probe.publisher(PoseStamped, "goal_pose", GOAL_QOS)
             teleport_pub = probe.publisher(PoseStamped, "sim/set_object_pose", 10)
+            if hardware:
+                _start_hardware(graph, probe, hardware)
             graph.start(NodeSpec("fadm_control", "controller", controller_params))
             goal_msg = pose_to_msg(goal, seconds_to_stamp(0.0))
 
@@ -157,13 +195,15 @@ def run_experiment(
             graph.wait(lambda: len(truth) > 0, 60.0, "the first true pose from the paused sim")
             pause = probe.node.create_client(SetBool, "sim/pause")
             graph.wait(lambda: pause.wait_for_service(timeout_sec=0.1), 30.0, "the sim's pause service")
+            # Sim time starts at 0; with hardware, stamps are wall time and count from here.
+            origin = time.time() if wall_clock else 0.0
             started = pause.call_async(SetBool.Request(data=False))
             graph.wait(started.done, 30.0, "the sim to start")
             wall_start = time.monotonic()
 
             def finished() -> bool:
                 last = truth.last()
-                now = stamp_to_seconds(last.header.stamp)
+                now = stamp_to_seconds(last.header.stamp) - origin
                 while pending and now >= pending[0][0]:
                     teleport_pub.publish(pose_to_msg(pending.pop(0)[1], last.header.stamp))
                 return now >= duration
@@ -178,11 +218,12 @@ def run_experiment(
         law,
         start,
         goal,
-        _poses(truth.snapshot()),
-        _poses(measured.snapshot()),
+        _poses(truth.snapshot(), origin),
+        _poses(measured.snapshot(), origin),
         wall_time,
         tolerance,
         {name: seconds for name, seconds in cpu.items() if seconds is not None},
+        "HIL" if wall_clock else "sim",
     )
 
 
@@ -205,7 +246,7 @@ def write_trajectory(result: Result, path: Path) -> None:
     )
 
 
-def _table(results: Sequence[Result]) -> str:
+def table(results: Sequence[Result]) -> str:
     def row(cells: Sequence[str]) -> str:
         return "| " + " | ".join(cells) + " |"
 
@@ -233,7 +274,7 @@ def _table(results: Sequence[Result]) -> str:
         lines.append(
             row(
                 [
-                    f"sim, law {r.law}",
+                    f"{r.mode}, law {r.law}",
                     f"{r.final_pose[0]:.5f}",
                     f"{r.final_pose[1]:.5f}",
                     f"{r.final_pose[2]:.5f}",
@@ -249,11 +290,9 @@ def _table(results: Sequence[Result]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m fadm_sim.experiment",
-        description="Run the paper's experiment (or another start/goal) in simulation, for one or both laws.",
-    )
+def argument_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    """The options of `python -m fadm_sim.experiment` (and of the hardware-in-the-loop run)."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--law", choices=["both", "object_centred", "paper"], default="both")
     parser.add_argument("--start", type=float, nargs=3, default=PAPER_START, metavar=("X", "Y", "YAW"))
     parser.add_argument("--goal", type=float, nargs=3, default=PAPER_GOAL, metavar=("X", "Y", "YAW"))
@@ -263,7 +302,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--out", type=Path, default=Path("runs"), help="parent of the run folder (default runs/)"
     )
     parser.add_argument("--quiet", action="store_true", help="do not echo the nodes' output")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def run_and_report(args: argparse.Namespace, hardware: Sequence[NodeSpec] = ()) -> int:
+    """Run what `args` asks, print the table and write the run folder (CSV, PNG, results.md/json)."""
     laws = ["object_centred", "paper"] if args.law == "both" else [args.law]
     sim_overrides = {"pose_noise_xy": 0.0, "pose_noise_yaw": 0.0} if args.no_noise else {}
     run_dir = args.out / datetime.now().strftime("%Y%m%d-%H%M%S")
@@ -279,17 +322,26 @@ def main(argv: Sequence[str] | None = None) -> int:
             sim_overrides,
             echo=None if args.quiet else sys.stdout,
             log_path=run_dir / f"{law}.log",
+            hardware=hardware,
         )
         write_trajectory(result, run_dir / f"trajectory_{law}.csv")
         figure5(result, run_dir / f"figure5_{law}.png")
         results.append(result)
-    table = _table(results)
-    (run_dir / "results.md").write_text(table + "\n")
+    text = table(results)
+    (run_dir / "results.md").write_text(text + "\n")
     (run_dir / "results.json").write_text(json.dumps([r.summary() for r in results], indent=2) + "\n")
     print()
-    print(table)
+    print(text)
     print(f"\nrun folder: {run_dir}")
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argument_parser(
+        "python -m fadm_sim.experiment",
+        "Run the paper's experiment (or another start/goal) in simulation, for one or both laws.",
+    )
+    return run_and_report(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -291,7 +291,7 @@ class SimNode(Node):
         )
         self._markers.publish(
             sim_view(
-                seconds_to_stamp(tick.time),
+                self._stamp(tick.time),
                 self.config.shared,
                 self.world.physics.pose,
                 tick.physics.contacts,

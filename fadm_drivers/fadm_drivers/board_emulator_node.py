@@ -1,0 +1,151 @@
+"""`board_emulator`: cell boards on a pseudo-terminal, for running the hardware path without hardware.
+
+It opens a pty, points the symlink `link` at it, and serves the boards `board_ids` (driving
+`cells`) on it as `fadm_drivers.board.EmulatedBus` does: PROTOCOL.md's board side, with the
+project's one actuator model under the shared `actuator.*` limits. Out: `/diagnostics` once a
+second, one status per board and one for the port. Fault injection, for tests and bench work:
+`drop_fraction`, `corrupt_fraction` and `silent_boards` (changeable while it runs with
+`ros2 param set`), and the service `~/disconnect` (std_srvs/Trigger), after which the port
+vanishes for `disconnect_for` s and comes back as a new device, as an unplugged USB adapter
+does. On SIGINT/SIGTERM it closes the pty and removes the link.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from fadm_control.config import ConfigError
+from fadm_control.messages import Health, diagnostics
+from fadm_control.node_runtime import load_config, parameter_values, run
+from fadm_drivers.board import BoardModel, EmulatedBus
+from fadm_drivers.driver_config import BOARD_MAP_ARRAYS, FAULT_KNOBS, EmulatorConfig
+from fadm_drivers.node_support import declare_node_parameters, flag_names
+from fadm_drivers.protocol import HARDWARE_FAULTS, Flags
+from fadm_drivers.pty_bus import PtyBoardEmulator
+
+DIAGNOSTICS_PERIOD = 1.0  # s
+
+
+class BoardEmulatorNode(Node):
+    def __init__(self) -> None:
+        super().__init__("board_emulator")
+        declare_node_parameters(self, "board_emulator", (*BOARD_MAP_ARRAYS, "silent_boards"))
+        self._initial = parameter_values(self)
+        config = load_config(self, self._build, self._apply_faults)
+        self._config = config
+        self._bus = EmulatedBus(config.board_ids, config.shared.limits, seed=config.seed)
+        self._emulator = PtyBoardEmulator(config.link, self._bus, config.period_s)
+        self._apply_faults(config)
+        try:
+            self._emulator.start()
+        except OSError as exc:  # FileExistsError for a link path held by a real file
+            raise ConfigError(f"parameter 'link' ({config.link}): {exc}") from exc
+        self._cell_of = dict(zip(config.board_ids, config.cells, strict=True))
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_service(Trigger, "~/disconnect", self._on_disconnect)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        self.get_logger().info(
+            f"boards {list(config.board_ids)} (cells {list(config.cells)}) on {config.link} -> "
+            f"{self._emulator.device}"
+        )
+
+    def _build(self, params: dict[str, Any]) -> EmulatorConfig:
+        config = EmulatorConfig.from_params(params)
+        fixed = sorted(
+            name
+            for name in set(params) | set(self._initial)
+            if name not in FAULT_KNOBS and params.get(name) != self._initial.get(name)
+        )
+        if fixed:
+            raise ConfigError(f"only {', '.join(FAULT_KNOBS)} change while it runs; {fixed} need a restart")
+        return config
+
+    def _apply_faults(self, config: EmulatorConfig) -> None:
+        self._config = config
+        with self._emulator.lock:
+            self._bus.drop_fraction = config.drop_fraction
+            self._bus.corrupt_fraction = config.corrupt_fraction
+            self._bus.silent = set(config.silent_boards)
+        if config.drop_fraction or config.corrupt_fraction or config.silent_boards:
+            self.get_logger().warning(
+                f"fault injection: dropping {config.drop_fraction:g} and corrupting "
+                f"{config.corrupt_fraction:g} of replies, silent boards {list(config.silent_boards)}"
+            )
+
+    def _on_disconnect(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        seconds = self._config.disconnect_for
+        try:
+            self._emulator.disconnect(seconds)
+        except RuntimeError as exc:
+            response.success, response.message = False, str(exc)
+            return response
+        response.success = True
+        response.message = f"{self._config.link} gone for {seconds:g} s"
+        self.get_logger().warning(response.message)
+        return response
+
+    def _board_health(self, board: BoardModel) -> Health:
+        drives = self._bus.actuators
+        flags = board.flags
+        values = {
+            "board_id": str(board.board_id),
+            "cell": str(self._cell_of[board.board_id]),
+            "steer_rad": f"{drives.steer_angle[board.index]:.4f}",
+            "wheel_rate_rad_s": f"{drives.wheel_rate[board.index]:.3f}",
+            "flags": flag_names(flags),
+            "watchdog_trips": str(board.watchdog_trips),
+            "watchdog_ms": str(board.watchdog_ms),
+            "voltage_V": f"{board.voltage:.3f}",
+            "temperature_C": f"{board.temperature:.1f}",
+            "silent": str(board.board_id in self._bus.silent),
+        }
+        if flags & HARDWARE_FAULTS:
+            return Health(DiagnosticStatus.ERROR, f"fault latched: {flags}", values)
+        if board.board_id in self._bus.silent:
+            return Health(DiagnosticStatus.WARN, "silent (fault injection)", values)
+        if Flags.ESTOP in flags:
+            return Health(DiagnosticStatus.WARN, "e-stop latched", values)
+        if Flags.WATCHDOG in flags:
+            return Health(DiagnosticStatus.WARN, "stopped by its watchdog", values)
+        return Health(DiagnosticStatus.OK, "running" if board.running else "idle", values)
+
+    def _publish_diagnostics(self) -> None:
+        name = self.get_name()
+        with self._emulator.lock:
+            statuses = {
+                f"{name}: board {board.board_id}": self._board_health(board)
+                for board in self._bus.boards.values()
+            }
+        config = self._config
+        values = {
+            "link": config.link,
+            "device": str(self._emulator.device),
+            "drop_fraction": f"{config.drop_fraction:g}",
+            "corrupt_fraction": f"{config.corrupt_fraction:g}",
+        }
+        if self._emulator.error is not None:
+            port = Health(DiagnosticStatus.ERROR, f"emulator stopped: {self._emulator.error!r}", values)
+        elif self._emulator.connected:
+            port = Health(DiagnosticStatus.OK, "port up", values)
+        else:
+            port = Health(DiagnosticStatus.WARN, "port disconnected", values)
+        statuses = {name: port, **statuses}
+        self._diagnostics.publish(diagnostics(self.get_clock().now().to_msg(), statuses, config.link))
+
+    def destroy_node(self) -> None:
+        # Here rather than in on_shutdown: node_runtime.run destroys the node on every way out,
+        # so the link is removed whatever ended the process (short of SIGKILL).
+        self._emulator.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(BoardEmulatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,433 @@
+"""`serial_driver`: `cell_commands` in, the cell boards over serial (PROTOCOL.md), `cell_states` out.
+
+A managed (lifecycle) node, as ROS 2 hardware drivers are; `autostart: true` configures and
+activates it at start-up (retrying every second while the port is not there yet), and the
+standard `~/change_state` service drives it otherwise:
+
+- configure: opens `port`, identifies the boards `board_ids` and sets their watchdog; a board
+  of another protocol version fails the transition with the reason. The bus then cycles.
+- activate: `cell_commands` are forwarded to the boards.
+- deactivate: every wheel is commanded to stop, steering held; commands are ignored. As in
+  ros2_control, an inactive driver still reads its boards and publishes `cell_states`.
+- cleanup / shutdown: wheels commanded to stop, port closed.
+
+Parameters are validated at start and on every change; a change takes effect at the next
+configure. The bus runs in a thread of its own (`fadm_drivers.bus_master.BusMaster`): a cycle
+at least every 1 / `cycle_rate_hz` s and one as soon as a command arrives. `cell_states` holds
+the cells whose board answered in that cycle. Commands are made safe before they leave: NaN or
+inf fields mean "wheel stopped, steering held", wheel rates are clamped to
+`actuator.wheel_rate_max`, and a command older than `command_timeout` stops the wheels.
+A silent board is reported and the others go on; a vanished port is reopened.
+
+Services: `~/estop` (std_srvs/SetBool): true latches the e-stop on every board (and in the
+driver: commands are ignored until it is cleared); false clears it.
+Out: `/diagnostics` once a second: one status for the driver, one per board.
+
+Several instances may each serve some cells (`cells`, `board_ids`), renamed with
+`--ros-args -r __node:=serial_driver_a`; see `fadm_drivers.node_support`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from numpy.typing import NDArray
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.timer import Timer
+from sensor_msgs.msg import JointState
+from std_srvs.srv import SetBool
+
+from fadm_control.messages import Health, JointCodec, diagnostics
+from fadm_control.node_runtime import STREAM_PUBLISH_QOS, STREAM_SUBSCRIBE_QOS, load_config, run
+from fadm_drivers.bus_master import BoardStats, BoardVersionError, BusMaster, CycleReport, serial_port_opener
+from fadm_drivers.driver_config import BOARD_MAP_ARRAYS, DriverConfig
+from fadm_drivers.node_support import declare_node_parameters, flag_names
+from fadm_drivers.protocol import HARDWARE_FAULTS, LATCHED, Flags
+
+DIAGNOSTICS_PERIOD = 1.0  # s
+AUTOSTART_RETRY = 1.0  # s between configure attempts while the port cannot be opened
+SUCCESS = TransitionCallbackReturn.SUCCESS
+FAILURE = TransitionCallbackReturn.FAILURE
+
+
+@dataclass
+class _CycleStats:
+    """Bus cycles since the last diagnostics."""
+
+    since: float = field(default_factory=time.monotonic)
+    count: int = 0
+    longest: float = 0.0  # s
+
+
+@dataclass
+class _Bus:
+    """What one configure set up: the master, the cells it serves, its thread."""
+
+    config: DriverConfig
+    master: BusMaster
+    cells: NDArray[np.intp]
+    codec: JointCodec
+    thread: threading.Thread | None = None
+
+
+class SerialDriverNode(LifecycleNode):
+    def __init__(self) -> None:
+        super().__init__("serial_driver")
+        declare_node_parameters(self, "serial_driver", BOARD_MAP_ARRAYS)
+        self._config = load_config(self, DriverConfig.from_params, self._reconfigure)
+        # The bus master is not thread-safe (but for `command`): the bus thread, the e-stop
+        # service and the transitions take turns with it under this lock.
+        self._lock = threading.Lock()
+        self._bus: _Bus | None = None
+        self._stopping = threading.Event()
+        self._wake = threading.Event()
+        self._active = False
+        self._finalized = False
+        self._estopped = False
+        self._bus_failure: str | None = None
+        self._configure_failure: str | None = None
+        self._retry_configure = True
+        self._rejected = 0
+        self._cycles = _CycleStats()
+        self._states_pub = self.create_publisher(JointState, "cell_states", STREAM_PUBLISH_QOS)
+        self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS)
+        self.create_service(SetBool, "~/estop", self._on_estop)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        self._autostart: Timer | None = None
+        if self._config.autostart:
+            self._autostart = self.create_timer(AUTOSTART_RETRY, self._try_autostart)
+            self._try_autostart()
+
+    def _reconfigure(self, config: DriverConfig) -> None:
+        self._config = config
+        if self._bus is not None:
+            self.get_logger().info("parameters changed: they take effect at the next configure")
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def _try_autostart(self) -> None:
+        if self._bus is None and self.trigger_configure() != SUCCESS:
+            if not self._retry_configure:
+                self._end_autostart()
+            return
+        if not self._active:
+            self.trigger_activate()
+        self._end_autostart()
+
+    def _end_autostart(self) -> None:
+        if self._autostart is not None:
+            self.destroy_timer(self._autostart)
+            self._autostart = None
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        config = self._config
+        master = BusMaster(
+            serial_port_opener(config.port, config.baudrate),
+            config.board_ids,
+            config.shared.limits,
+            reply_timeout=config.reply_timeout,
+            retries=config.retries,
+            watchdog_ms=config.watchdog_ms,
+            command_timeout=config.command_timeout,
+        )
+        try:
+            found = master.identify()
+        except (BoardVersionError, OSError) as exc:
+            master.close()
+            # A missing port may appear (an adapter plugged in); a board of another version will not change.
+            self._retry_configure = not isinstance(exc, BoardVersionError)
+            failure = f"{config.port}: {exc}"
+            if failure != self._configure_failure:  # autostart retries: say it once
+                if self._retry_configure and self._autostart is not None:
+                    self.get_logger().warning(
+                        f"configure failed, retrying every {AUTOSTART_RETRY:g} s: {failure}"
+                    )
+                else:
+                    self.get_logger().error(f"configure failed: {failure}")
+            self._configure_failure = failure
+            return FAILURE
+        self._configure_failure = None
+        cells = np.asarray(config.cells, dtype=np.intp)
+        bus = _Bus(config, master, cells, JointCodec(config.shared.layout.count))
+        missing = [b for b in config.board_ids if b not in found]
+        self.get_logger().info(
+            f"{config.port}: boards {sorted(found)} identified for cells {list(config.cells)}"
+            + (f"; boards {missing} do not answer (still probed)" if missing else "")
+        )
+        self._bus, self._bus_failure = bus, None
+        self._stopping.clear()
+        bus.thread = threading.Thread(target=self._run_bus, args=(bus,), name="bus", daemon=True)
+        bus.thread.start()
+        return SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = True
+        self.get_logger().info("active: forwarding cell_commands")
+        return SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._active = False
+        self._stop_wheels()
+        self.get_logger().info("inactive: wheels stopped, steering held")
+        return SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return SUCCESS
+
+    def on_shutdown(self, state: LifecycleState | None = None) -> TransitionCallbackReturn:
+        """The shutdown transition; node_runtime.run also calls it, without a state, on SIGINT/SIGTERM."""
+        self._end_autostart()
+        self._active = False
+        self._finalized = True
+        self._release()
+        return SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        # rclpy swallows the exception that got us here; what is left to do is to stop safely.
+        self.get_logger().error(f"a transition from {state.label} raised: wheels stopped, port closed")
+        self._active = False
+        self._release()
+        return SUCCESS
+
+    def destroy_node(self) -> None:
+        # node_runtime.run destroys the node on every way out, even without the shutdown call.
+        self._release()
+        super().destroy_node()
+
+    def _release(self) -> None:
+        """Stop the bus thread, leave every wheel commanded to stop, close the port."""
+        bus = self._bus
+        if bus is None:
+            return
+        self._stopping.set()
+        self._wake.set()
+        if bus.thread is not None:
+            bus.thread.join(timeout=5.0)
+        with self._lock:
+            count = len(bus.config.board_ids)
+            bus.master.command(np.full(count, math.nan), np.zeros(count))
+            bus.master.cycle()
+            bus.master.close()
+        self._bus = None
+        self.get_logger().info(f"{bus.config.port} closed")
+
+    # ---------------------------------------------------------------- commands
+
+    def _stop_wheels(self) -> None:
+        bus = self._bus
+        if bus is not None:
+            count = len(bus.config.board_ids)
+            bus.master.command(np.full(count, math.nan), np.zeros(count))
+            self._wake.set()
+
+    def _on_commands(self, msg: JointState) -> None:
+        bus = self._bus
+        if bus is None or not self._active or self._estopped:
+            return
+        try:
+            steer, _, _, wheel_rate, present = bus.codec.unpack(msg)
+        except ValueError as exc:
+            self._reject(str(exc))
+            return
+        mine = present[bus.cells]
+        if not mine.any():
+            return  # commands for another driver's cells
+        steer, wheel_rate = steer[bus.cells], wheel_rate[bus.cells]
+        bad = mine & ~(np.isfinite(steer) & np.isfinite(wheel_rate))
+        if bad.any():
+            self._reject(
+                f"non-finite setpoints for cells {bus.cells[bad].tolist()}: their wheels stop, steering held"
+            )
+        # The master turns every NaN/inf field into "stop, hold" and clamps the wheel rates.
+        bus.master.command(steer, wheel_rate)
+        self._wake.set()
+
+    def _reject(self, reason: str) -> None:
+        self._rejected += 1
+        self.get_logger().warning(
+            f"cell_commands rejected ({self._rejected} so far): {reason}", throttle_duration_sec=1.0
+        )
+
+    def _on_estop(self, request: SetBool.Request, response: SetBool.Response) -> SetBool.Response:
+        bus = self._bus
+        if bus is None:
+            response.success, response.message = False, "not configured: no port open"
+            return response
+        master = bus.master
+        if request.data:
+            self._estopped = True
+            self._stop_wheels()
+            with self._lock:
+                response.success = master.estop()
+            latched = [b for b, s in master.stats.items() if Flags.ESTOP in s.flags]
+            unconfirmed = [b for b in master.board_ids if b not in latched]
+            response.message = f"e-stop latched on boards {latched}" + (
+                f"; not confirmed by boards {unconfirmed}" if unconfirmed else ""
+            )
+            self.get_logger().error(f"E-STOP: {response.message}")
+            return response
+        with self._lock:
+            master.clear()
+        # A board that does not answer cannot confirm; the ones that do decide.
+        still = [b for b, s in master.stats.items() if s.link_up and s.flags & LATCHED]
+        if still:
+            response.success = False
+            response.message = "still latched on boards " + ", ".join(
+                f"{b} ({flag_names(master.stats[b].flags)})" for b in still
+            )
+            self.get_logger().error(f"e-stop not cleared: {response.message}")
+            return response
+        self._estopped = False
+        response.success = True
+        response.message = "e-stop cleared: boards idle until the next command"
+        self.get_logger().warning(response.message)
+        return response
+
+    # ---------------------------------------------------------------- the bus thread
+
+    def _run_bus(self, bus: _Bus) -> None:
+        period = 1.0 / bus.config.cycle_rate_hz
+        due = time.monotonic()
+        port_open = True
+        try:
+            while not self._stopping.is_set():
+                self._wake.wait(max(0.0, due - time.monotonic()))
+                self._wake.clear()
+                if self._stopping.is_set():
+                    break
+                due = time.monotonic() + period
+                with self._lock:
+                    links = {b: s.link_up for b, s in bus.master.stats.items()}
+                    report = bus.master.cycle()
+                stats = self._cycles
+                stats.count += 1
+                stats.longest = max(stats.longest, report.duration)
+                self._publish_states(bus, report)
+                if report.port_open != port_open:
+                    port_open = report.port_open
+                    if port_open:
+                        self.get_logger().info(f"{bus.config.port} reopened")
+                    else:
+                        self.get_logger().error(f"{bus.config.port} lost: reopening it")
+                self._log_links(bus, links)
+        except Exception as exc:  # a bug, not a bus fault (the master absorbs those): fail safe
+            self._bus_failure = repr(exc)
+            self.get_logger().fatal(f"bus thread failed, the boards' watchdogs will stop them: {exc!r}")
+            raise
+
+    def _publish_states(self, bus: _Bus, report: CycleReport) -> None:
+        answered = [i for i, b in enumerate(bus.config.board_ids) if b in report.states]
+        if not answered:
+            return
+        states = [report.states[bus.config.board_ids[i]] for i in answered]
+        self._states_pub.publish(
+            bus.codec.states(
+                self.get_clock().now().to_msg(),
+                np.array([s.steer for s in states]),
+                np.array([s.steer_rate for s in states]),
+                np.array([s.wheel_angle for s in states]),
+                np.array([s.wheel_rate for s in states]),
+                cells=bus.cells[answered],
+            )
+        )
+
+    def _log_links(self, bus: _Bus, before: dict[int, bool]) -> None:
+        for cell, board_id in zip(bus.config.cells, bus.config.board_ids, strict=True):
+            up = bus.master.stats[board_id].link_up
+            if up == before[board_id]:
+                continue
+            if up:
+                self.get_logger().info(f"board {board_id} (cell {cell}): link up")
+            else:
+                self.get_logger().error(f"board {board_id} (cell {cell}): link down, no reply")
+
+    # ---------------------------------------------------------------- diagnostics
+
+    def _state_label(self) -> str:
+        if self._bus is not None:
+            return "active" if self._active else "inactive"
+        return "finalized" if self._finalized else "unconfigured"
+
+    def _publish_diagnostics(self) -> None:
+        name = self.get_name()
+        bus = self._bus
+        cycles, self._cycles = self._cycles, _CycleStats()
+        elapsed = time.monotonic() - cycles.since
+        values = {
+            "port": self._config.port if bus is None else bus.config.port,
+            "state": self._state_label(),
+            "estop": str(self._estopped),
+            "rejected_commands": str(self._rejected),
+            "cycle_rate_hz": f"{cycles.count / elapsed:.1f}" if elapsed > 0 else "0",
+            "cycle_time_max_ms": f"{cycles.longest * 1e3:.2f}",
+        }
+        statuses: dict[str, Health] = {}
+        if bus is None:
+            reason = self._configure_failure or "waiting for a transition"
+            statuses[name] = Health(DiagnosticStatus.WARN, f"{values['state']}: {reason}", values)
+        else:
+            master = bus.master
+            values["stale_replies"] = str(master.stale_replies)
+            if self._bus_failure is not None:
+                driver = Health(DiagnosticStatus.ERROR, f"bus thread failed: {self._bus_failure}", values)
+            elif not master.port_open:
+                driver = Health(DiagnosticStatus.ERROR, "port lost: reopening it", values)
+            elif self._estopped:
+                driver = Health(DiagnosticStatus.WARN, "e-stop latched", values)
+            else:
+                driver = Health(DiagnosticStatus.OK, values["state"], values)
+            statuses[name] = driver
+            for cell, board_id in zip(bus.config.cells, bus.config.board_ids, strict=True):
+                statuses[f"{name}: board {board_id}"] = board_health(board_id, cell, master.stats[board_id])
+        self._diagnostics.publish(diagnostics(self.get_clock().now().to_msg(), statuses, values["port"]))
+
+
+def board_health(board_id: int, cell: int, stats: BoardStats) -> Health:
+    """One board's line of /diagnostics. The counters are read while the bus thread may update them:
+    each is consistent, two may be one cycle apart."""
+    identity = stats.identity
+    values = {
+        "board_id": str(board_id),
+        "cell": str(cell),
+        "link": "up" if stats.link_up else "down",
+        "firmware": "unknown" if identity is None else ".".join(map(str, identity.firmware)),
+        "model": "unknown" if identity is None else f"0x{identity.model:04X}",
+        "replies_ok": str(stats.replies_ok),
+        "timeouts": str(stats.timeouts),
+        "crc_errors": str(stats.crc_errors),
+        "protocol_errors": str(stats.protocol_errors),
+        "refusals": str(stats.refusals),
+        "downlink_errors": str(stats.downlink_errors),
+        "faults_seen": str(stats.faults_seen),
+        "watchdog_trips": str(stats.watchdog_trips),
+        "flags": flag_names(stats.flags),
+        "voltage_V": f"{stats.last_voltage:.3f}",
+        "temperature_C": f"{stats.last_temperature:.1f}",
+    }
+    if stats.refused:
+        return Health(DiagnosticStatus.ERROR, f"refused: {stats.refused}", values)
+    if not stats.link_up:
+        never = identity is None
+        return Health(DiagnosticStatus.ERROR, "never answered" if never else "link down: no reply", values)
+    if stats.flags & HARDWARE_FAULTS:
+        return Health(DiagnosticStatus.ERROR, f"fault latched: {flag_names(stats.flags)}", values)
+    if Flags.ESTOP in stats.flags:
+        return Health(DiagnosticStatus.WARN, "e-stop latched", values)
+    if Flags.WATCHDOG in stats.flags:
+        return Health(DiagnosticStatus.WARN, "stopped by its watchdog", values)
+    return Health(DiagnosticStatus.OK, "link up", values)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SerialDriverNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,275 @@
+"""The built `serial_driver` against the built `board_emulator` over a real pty, both as processes:
+commands reach the boards only in a safe form, a silent board and a vanished port are survived,
+the e-stop latches until cleared, the lifecycle transitions do what they say, and a board of
+another protocol version or a bad parameter is refused."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from lifecycle_msgs.msg import Transition
+from lifecycle_msgs.srv import ChangeState
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from std_srvs.srv import SetBool, Trigger
+
+from fadm_control.config import default_config_path
+from fadm_control.graph import NodeSpec
+from fadm_drivers.board import EmulatedBus
+from fadm_drivers.hil import RenamedNodeSpec
+from fadm_drivers.protocol import Flags
+from fadm_drivers.pty_bus import PtyBoardEmulator
+
+from .rig import DRIVER, JITTER, LIMITS, N, Rig, stop_time
+from harness import RosGraph
+
+pytestmark = pytest.mark.graph
+
+OK = str(DiagnosticStatus.OK[0])
+WARN = str(DiagnosticStatus.WARN[0])
+ERROR = str(DiagnosticStatus.ERROR[0])
+BOARDS = list(range(1, N + 1))
+
+
+def test_commands_reach_the_boards_clamped_and_made_safe(rosgraph: RosGraph, tmp_path: Path) -> None:
+    # Lossy wire: some replies dropped, some corrupted; the retries hide it, the counters show it.
+    rig = Rig.single_bus(rosgraph, tmp_path, emulator={"drop_fraction": 0.03, "corrupt_fraction": 0.03})
+    rig.drive_until(
+        0.5,
+        5.0,
+        lambda: rig.wheels_at(5.0) and bool(np.allclose(rig.latest()[0], 0.5, atol=1e-3)),
+        "every wheel at 5 rad/s, steering at 0.5 rad",
+    )
+    rig.drive_until(0.5, 100.0, lambda: rig.wheels_at(LIMITS.wheel_rate_max), "clamped wheels")
+    rig.drive_for(0.3, 0.5, 100.0)
+    assert np.nanmax(np.abs(rig.latest()[1])) <= LIMITS.wheel_rate_max + 1e-3
+
+    # NaN steering and an infinite rate for cell 0: its wheel stops, its steering stays; the rest go on.
+    steer, wheel = np.full(N, 0.5), np.full(N, 3.0)
+    steer[0], wheel[0] = math.nan, math.inf
+    rig.drive_until(
+        steer,
+        wheel,
+        lambda: rig.latest()[1][0] == 0.0 and rig.wheels_at(np.r_[0.0, np.full(N - 1, 3.0)]),
+        "cell 0 stopped, the others at 3 rad/s",
+    )
+    assert rig.latest()[0][0] == pytest.approx(0.5, abs=1e-3)
+    rig.wait_status(
+        "serial_driver", lambda s: int(s["rejected_commands"]) > 0, "the rejected commands counted"
+    )
+
+    # No more commands: stale after command_timeout, every wheel stops, the steering holds.
+    quiet = time.time()
+    rig.wait(lambda: rig.stopped_at(quiet) is not None, 5, "every wheel stopped once the commands went stale")
+    stopped = rig.stopped_at(quiet)
+    assert stopped is not None and stopped - quiet <= DRIVER.command_timeout + stop_time(3.0) + JITTER
+    np.testing.assert_allclose(rig.latest()[0], 0.5, atol=1e-3)
+
+    def counted(key: str) -> int:
+        return sum(int((rig.status(f"serial_driver: board {b}") or {}).get(key, "0")) for b in BOARDS)
+
+    rig.wait(
+        lambda: counted("timeouts") > 0 and counted("crc_errors") > 0, 5, "lost and corrupted replies counted"
+    )
+    for board in BOARDS:
+        name = f"serial_driver: board {board}"
+        rig.wait_status(name, lambda s: s["link"] == "up" and s["level"] == OK, f"board {board} healthy")
+        status = rig.status(name)
+        assert status is not None and status["watchdog_trips"] == "0", "the driver fed every board throughout"
+    link = tmp_path / "bus"
+    assert os.path.islink(link)
+    assert rosgraph.graph.stop() == {"serial_driver": 0, "board_emulator": 0}
+    assert not os.path.lexists(link), "the emulator removes its link when it ends"
+
+
+def test_a_silent_board_is_reported_and_the_others_keep_working(rosgraph: RosGraph, tmp_path: Path) -> None:
+    rig = Rig.single_bus(rosgraph, tmp_path)
+    rig.drive_until(0.2, 3.0, lambda: rig.wheels_at(3.0), "every wheel at 3 rad/s")
+    rig.set_integer_array("board_emulator", "silent_boards", [5])
+
+    def board_5_down() -> bool:
+        status = rig.status("serial_driver: board 5")
+        return status is not None and status["link"] == "down" and status["level"] == ERROR
+
+    rig.drive_until(0.2, 3.0, board_5_down, "board 5 reported down in /diagnostics")
+    rig.drive_for(0.5, 0.2, 3.0)
+    others = np.ones(N, dtype=bool)
+    others[4] = False
+    np.testing.assert_array_equal(rig.reported(since=time.time() - 0.3), others)
+    np.testing.assert_allclose(rig.latest()[1][others], 3.0, atol=1e-3)
+    status = rig.status("serial_driver")
+    assert status is not None and status["level"] == OK, "the driver itself goes on"
+
+    rig.set_integer_array("board_emulator", "silent_boards", [])
+    rig.drive_until(
+        0.2,
+        3.0,
+        lambda: bool(rig.reported(since=time.time() - 0.1)[4]) and rig.wheels_at(3.0),
+        "board 5 back, set up again and driven",
+    )
+    rig.wait_status(
+        "serial_driver: board 5",
+        lambda s: s["link"] == "up" and int(s["watchdog_trips"]) >= 1,
+        "board 5 up again, its watchdog trip (nobody commanded it meanwhile) counted",
+    )
+    ok, reason = rig.set_parameter(
+        "board_emulator", "link", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="/tmp/x")
+    )
+    assert not ok and "restart" in reason
+
+
+def test_the_port_vanishing_and_coming_back_is_survived(rosgraph: RosGraph, tmp_path: Path) -> None:
+    outage = 2.0
+    rig = Rig.single_bus(rosgraph, tmp_path, emulator={"disconnect_for": outage})
+    rig.drive_until(0.0, 2.0, lambda: rig.wheels_at(2.0), "every wheel at 2 rad/s")
+    response = rig.call(Trigger, "/board_emulator/disconnect", Trigger.Request())
+    assert response.success, response.message
+    gone = time.time()
+    rig.drive_until(
+        0.0,
+        2.0,
+        lambda: (rig.status("serial_driver") or {}).get("message") == "port lost: reopening it",
+        "the driver reporting the port lost",
+    )
+    assert not rig.reported(since=gone + 0.2).any(), "no states while the port is away"
+    rig.drive_until(
+        0.0,
+        2.0,
+        lambda: bool(rig.reported(since=time.time() - 0.1).all()) and rig.wheels_at(2.0),
+        "every board back and driven again",
+    )
+    assert time.time() - gone >= outage - 0.1
+    # Meanwhile the boards were on their own: their watchdogs stopped them.
+    rig.wait_status(
+        "serial_driver: board 1", lambda s: int(s["watchdog_trips"]) >= 1, "the watchdog trip seen"
+    )
+    assert rosgraph.graph.nodes["serial_driver"].process.poll() is None
+    assert "reopened" in rosgraph.graph.output()
+
+
+def test_estop_stops_everything_until_it_is_cleared(rosgraph: RosGraph, tmp_path: Path) -> None:
+    rig = Rig.single_bus(rosgraph, tmp_path)
+    rig.drive_until(0.3, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
+    pressed = time.time()
+    response = rig.call(SetBool, "/serial_driver/estop", SetBool.Request(data=True))
+    assert response.success, response.message
+    rig.drive_until(
+        0.3, 4.0, lambda: rig.stopped_at(pressed) is not None, "every wheel stopped by the e-stop"
+    )
+    stopped = rig.stopped_at(pressed)
+    assert stopped is not None and stopped - pressed <= stop_time(4.0) + JITTER
+    rig.drive_for(0.5, 0.3, 4.0)
+    assert rig.wheels_at(0.0), "commands must not move an e-stopped table"
+    for board in BOARDS:
+        rig.wait_status(
+            f"serial_driver: board {board}", lambda s: "ESTOP" in s["flags"], f"board {board} e-stopped"
+        )
+    rig.wait_status(
+        "serial_driver", lambda s: s["estop"] == "True" and s["level"] == WARN, "the driver latched"
+    )
+
+    response = rig.call(SetBool, "/serial_driver/estop", SetBool.Request(data=False))
+    assert response.success, response.message
+    rig.drive_until(0.3, 4.0, lambda: rig.wheels_at(4.0), "motion resumed once cleared")
+
+
+def _change_state(rig: Rig, node: str, transition: int) -> bool:
+    request = ChangeState.Request(transition=Transition(id=transition))
+    return bool(rig.call(ChangeState, f"/{node}/change_state", request).success)
+
+
+def test_lifecycle_of_a_renamed_driver_configured_by_its_own_file_section(
+    rosgraph: RosGraph, tmp_path: Path
+) -> None:
+    link = str(tmp_path / "bus")
+    params = yaml.safe_load(default_config_path().read_text())
+    params["serial_driver_a"] = {"ros__parameters": {"port": link, "autostart": False}}
+    params_file = tmp_path / "fadm.yaml"
+    params_file.write_text(yaml.safe_dump(params))
+    emulator = NodeSpec("fadm_drivers", "board_emulator", {"link": link})
+    driver = RenamedNodeSpec("fadm_drivers", "serial_driver", params_file=params_file, name="serial_driver_a")
+    rig = Rig(rosgraph, [emulator, driver], wait_for_states=False)
+    rig.wait_status("serial_driver_a", lambda s: s["state"] == "unconfigured", "an unconfigured driver")
+    assert len(rig.states) == 0
+
+    assert _change_state(rig, "serial_driver_a", Transition.TRANSITION_CONFIGURE)
+    rig.wait(lambda: bool(rig.reported().all()), 10, "an inactive driver publishing cell_states")
+    rosgraph.wait_for_subscribers(rig.commands)
+    rig.drive_for(0.5, 0.3, 4.0)
+    assert rig.wheels_at(0.0), "inactive: commands are not forwarded"
+
+    assert _change_state(rig, "serial_driver_a", Transition.TRANSITION_ACTIVATE)
+    rig.drive_until(0.3, 4.0, lambda: rig.wheels_at(4.0), "active: wheels at 4 rad/s")
+    deactivated = time.time()
+    assert _change_state(rig, "serial_driver_a", Transition.TRANSITION_DEACTIVATE)
+    rig.drive_until(0.3, 4.0, lambda: rig.stopped_at(deactivated) is not None, "deactivated: wheels stopped")
+    stopped = rig.stopped_at(deactivated)
+    assert stopped is not None and stopped - deactivated <= stop_time(4.0) + JITTER
+    np.testing.assert_allclose(rig.latest()[0], 0.3, atol=1e-3, err_msg="steering held")
+    assert _change_state(rig, "serial_driver_a", Transition.TRANSITION_ACTIVATE)
+    rig.drive_until(0.3, 4.0, lambda: rig.wheels_at(4.0), "activated again: wheels at 4 rad/s")
+
+    assert _change_state(rig, "serial_driver_a", Transition.TRANSITION_DEACTIVATE)
+    assert _change_state(rig, "serial_driver_a", Transition.TRANSITION_CLEANUP)
+    closed = time.time()
+    time.sleep(0.5)
+    assert not rig.reported(since=closed + 0.1).any(), "cleaned up: port closed, no states"
+    rig.wait_status("serial_driver_a", lambda s: s["state"] == "unconfigured", "unconfigured again")
+
+
+def test_a_killed_driver_leaves_the_boards_to_their_watchdog(rosgraph: RosGraph, tmp_path: Path) -> None:
+    # The boards in this process, so that the test sees their wheels directly and at once.
+    link = tmp_path / "bus"
+    bus = EmulatedBus(BOARDS, LIMITS)
+    with PtyBoardEmulator(link, bus) as emulator:
+        rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})])
+        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
+        killed = time.monotonic()
+        driver = rosgraph.graph.nodes["serial_driver"]
+        driver.signal(signal.SIGKILL)  # no stop command, no closing of the port: the driver is just gone
+        driver.process.wait(timeout=10)
+
+        def wheels() -> np.ndarray:
+            with emulator.lock:
+                return bus.actuators.wheel_rate.copy()
+
+        while np.any(wheels() != 0.0) and time.monotonic() - killed < 5.0:
+            time.sleep(0.002)
+        stopped = time.monotonic() - killed
+        with emulator.lock:
+            flags = [board.flags for board in bus.boards.values()]
+    assert np.all(wheels() == 0.0)
+    # The last command was at most one command period old; the rest is the watchdog and the ramp.
+    assert stopped <= DRIVER.watchdog_ms / 1000.0 + stop_time(4.0) + JITTER, f"stopped after {stopped:.3f} s"
+    assert all(Flags.WATCHDOG in f for f in flags)
+
+
+def test_a_board_of_another_protocol_version_fails_configure(rosgraph: RosGraph, tmp_path: Path) -> None:
+    link = tmp_path / "bus"
+    with PtyBoardEmulator(link, EmulatedBus(BOARDS, LIMITS, versions={3: 2})):
+        rig = Rig(
+            rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})], wait_for_states=False
+        )
+        rig.wait_status(
+            "serial_driver",
+            lambda s: "board 3 speaks protocol version 2" in s["message"],
+            "the refusal in /diagnostics",
+        )
+        assert not _change_state(rig, "serial_driver", Transition.TRANSITION_CONFIGURE)
+        assert len(rig.states) == 0
+        assert rosgraph.graph.stop() == {"serial_driver": 0}
+    assert "configure failed" in rosgraph.graph.output()
+
+
+def test_bad_parameters_end_the_driver_with_status_2(rosgraph: RosGraph) -> None:
+    node = rosgraph.start("fadm_drivers", "serial_driver", cells=[0, 1], board_ids=[1])
+    node.process.wait(timeout=30)
+    assert rosgraph.graph.stop() == {"serial_driver": 2}
+    assert "configuration error" in node.output() and "'board_ids'" in node.output()
