@@ -11,6 +11,7 @@ No rclpy here: tests, benchmarks and tools use it directly.
 
 from __future__ import annotations
 
+import array
 import math
 import os
 from collections.abc import Mapping
@@ -26,6 +27,7 @@ ParamValue = bool | int | float | str | list[float] | list[int] | list[str] | li
 Params = Mapping[str, Any]
 
 CONFIG_ENV = "FADM_CONFIG"
+ARRAY_TYPES = (list, tuple, array.array)
 
 
 class ConfigError(ValueError):
@@ -117,10 +119,14 @@ def integer(params: Params, name: str, *, minimum: int) -> int:
 
 
 def number_array(params: Params, name: str) -> np.ndarray | None:
+    """A finite float array parameter, or None when unset or empty.
+
+    Any sequence is taken: rclpy hands arrays set at run time over as `array.array`.
+    """
     value = params.get(name)
-    if value is None or (isinstance(value, list | tuple) and len(value) == 0):
+    if value is None or (isinstance(value, ARRAY_TYPES) and len(value) == 0):
         return None
-    if not isinstance(value, list | tuple) or any(
+    if not isinstance(value, ARRAY_TYPES) or any(
         isinstance(v, bool) or not isinstance(v, int | float) for v in value
     ):
         raise ConfigError(f"parameter {name!r} must be an array of numbers, got {value!r}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 from pathlib import Path
 
 import numpy as np
@@ -89,3 +90,10 @@ def test_polygon_object_must_be_convex() -> None:
         ObjectSpec.from_params(params)
     params["object.vertices_x"], params["object.vertices_y"] = [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]
     assert ObjectSpec.from_params(params).vertices.shape == (3, 2)
+
+
+def test_arrays_set_at_run_time_are_taken() -> None:
+    # rclpy passes a double array set through the parameter service as array.array.
+    params = dict(node_defaults("controller"), cell_x=array.array("d", [0.0, 1.0, 0.0]))
+    params["cell_y"] = array.array("d", [0.0, 0.0, 1.0])
+    assert SharedConfig.from_params(params).layout.count == 3
