@@ -64,7 +64,8 @@ class ControllerNode(Node):
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, GOAL_QOS)
         self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
         self._last_pose_answer = -math.inf
-        self.create_timer(1.0, self._publish_diagnostics)
+        # Wall time: health must keep coming while the sim is paused or slow.
+        self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._markers = self.create_publisher(MarkerArray, "markers", 5)
         self.create_timer(
             MARKERS_PERIOD, self._publish_markers, clock=Clock(clock_type=ClockType.STEADY_TIME)

@@ -1,0 +1,147 @@
+"""`fadm goal` and `fadm tour` against a running sim graph: goals are reached (the true object is
+there), progress is shown, rejections, timeouts and a missing controller end with their own
+exit status; tour files are checked."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped
+
+from fadm_control.config import ControllerConfig, node_defaults
+from fadm_control.law import pose_error
+from fadm_control.messages import pose_from_msg
+from fadm_control.node_runtime import STREAM_SUBSCRIBE_QOS
+from fadm_control.probe import Probe
+from tools.cli import Fadm
+
+pytestmark = pytest.mark.graph
+
+CONFIG = ControllerConfig.from_params(node_defaults("controller"))
+
+
+def true_pose(fadm: Fadm) -> tuple[float, float, float]:
+    probe = Probe(fadm.domain_id, "truth")
+    try:
+        truth = probe.subscribe(PoseStamped, "ground_truth/object_pose", STREAM_SUBSCRIBE_QOS)
+        deadline = time.monotonic() + 10.0
+        while truth.last() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        return pose_from_msg(truth.last())
+    finally:
+        probe.close()
+
+
+def assert_at(fadm: Fadm, goal: tuple[float, float, float]) -> None:
+    """The true object is at `goal`, within the tolerance and the camera noise."""
+    ex, ey, eyaw = pose_error(true_pose(fadm), goal)
+    assert math.hypot(ex, ey) < 2 * CONFIG.goal_tolerance_xy
+    assert abs(eyaw) < 2 * CONFIG.goal_tolerance_yaw
+
+
+def test_goal_wait_reaches_it_showing_progress(sim_graph: Fadm) -> None:
+    result = sim_graph.run("goal", "0.35", "-0.3", "2.4", "--wait", "--timeout", "60")
+    assert result.returncode == 0, result.stdout + result.stderr
+    out = result.stdout
+    assert "goal (0.35 m, -0.3 m, 137.51 deg): accepted as (0.3500, -0.3000, 2.4000)" in out
+    assert "distance " in out and " deg to go" in out
+    assert "reached in " in out
+    assert_at(sim_graph, (0.35, -0.3, 2.4))
+
+
+def test_goal_in_degrees_and_without_wait(sim_graph: Fadm) -> None:
+    result = sim_graph.run("goal", "0.3", "-0.3", "150", "--degrees")
+    assert result.returncode == 0, result.stderr
+    assert f"accepted as (0.3000, -0.3000, {math.radians(150):.4f})" in result.stdout
+    assert "reached" not in result.stdout
+
+
+def test_goal_in_another_frame_is_rejected_exit_4(sim_graph: Fadm) -> None:
+    result = sim_graph.run("goal", "0.0", "0.0", "0.0", "--frame", "map", "--wait")
+    assert result.returncode == 4, result.stdout + result.stderr
+    assert "rejected: controller/goal did not show it" in result.stderr
+    assert "accepted" not in result.stdout
+
+
+def test_goal_not_reached_in_time_exits_1(sim_graph: Fadm) -> None:
+    result = sim_graph.run("goal", "-0.4", "0.4", "0.0", "--wait", "--timeout", "0.5")
+    assert result.returncode == 1, result.stdout + result.stderr
+    assert "not reached within 0.5 s" in result.stderr
+
+
+def test_tour_reaches_every_goal_in_order(sim_graph: Fadm, tmp_path: Path) -> None:
+    tour = tmp_path / "tour.yaml"
+    tour.write_text(
+        yaml.safe_dump(
+            {
+                "degrees": True,
+                "timeout": 60,
+                "goals": [
+                    {"name": "pick", "x": 0.3, "y": -0.25, "yaw": 140},
+                    {"name": "place", "x": 0.25, "y": -0.25, "yaw": 150, "timeout": 60},
+                ],
+            }
+        )
+    )
+    result = sim_graph.run("tour", str(tour), timeout=150)
+    assert result.returncode == 0, result.stdout + result.stderr
+    out = result.stdout
+    assert out.index("goal pick") < out.index("goal pick (0.3 m, -0.25 m, 140 deg): reached")
+    assert out.index("goal pick (0.3 m, -0.25 m, 140 deg): reached") < out.index("goal place")
+    assert "goal place (0.25 m, -0.25 m, 150 deg): reached" in out
+    assert "every goal reached" in out
+    assert_at(sim_graph, (0.25, -0.25, math.radians(150)))
+
+
+def test_tour_stops_at_a_goal_off_the_table(sim_graph: Fadm, tmp_path: Path) -> None:
+    tour = tmp_path / "tour.yaml"
+    tour.write_text(
+        "goals:\n  - {name: near, x: 0.25, y: -0.25, yaw: 2.6}\n  - {name: far, x: 5, y: 0, yaw: 0}\n"
+    )
+    result = sim_graph.run("tour", str(tour))
+    assert result.returncode == 4, result.stdout + result.stderr
+    assert "goal near" in result.stdout and "far" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (None, "tour file not found"),
+        ("goals: [", "not valid YAML"),
+        ("goals: []", "expected a mapping with a non-empty list 'goals'"),
+        ("goals:\n  - {x: 0, y: 0}", "goal 1: 'yaw' must be a number, got None"),
+        ("goals:\n  - {x: 0, y: 0, yaw: 0, speed: 2}", "goal 1: unknown keys ['speed']"),
+        ("degrees: 1\ngoals:\n  - {x: 0, y: 0, yaw: 0}", "'degrees' must be true or false"),
+        ("dwel: 1\ngoals:\n  - {x: 0, y: 0, yaw: 0}", "unknown keys ['dwel']"),
+    ],
+)
+def test_bad_tour_files_are_refused(fadm: Fadm, tmp_path: Path, text: str | None, message: str) -> None:
+    tour = tmp_path / "tour.yaml"
+    if text is not None:
+        tour.write_text(text)
+    result = fadm.run("tour", str(tour))
+    assert result.returncode == 2
+    assert message in result.stderr
+
+
+def test_no_controller_exits_3(fadm: Fadm) -> None:
+    result = fadm.run("goal", "0", "0", "0", "--wait")
+    assert result.returncode == 3
+    assert f"no controller running in ROS domain {fadm.domain_id}" in result.stderr
+
+
+def test_print_ros2_gives_the_equivalent_topic_pub_line(fadm: Fadm) -> None:
+    result = fadm.run("goal", "0.1", "-0.05", "90", "--degrees", "--print-ros2")
+    assert result.returncode == 0
+    command, message = result.stdout.strip().split(' "', 1)
+    assert command == "ros2 topic pub --once goal_pose geometry_msgs/msg/PoseStamped"
+    fields = yaml.safe_load(message.rstrip('"'))
+    assert fields["header"]["frame_id"] == "table"
+    assert fields["pose"]["position"] == {"x": 0.1, "y": -0.05, "z": 0.0}
+    q = fields["pose"]["orientation"]
+    assert (q["x"], q["y"]) == (0.0, 0.0)
+    assert (q["z"], q["w"]) == pytest.approx((math.sin(math.pi / 4), math.cos(math.pi / 4)))
