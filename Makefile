@@ -2,6 +2,7 @@
 # Both work from a fresh clone: they create .venv, install the pinned dependencies and build
 # the colcon workspace, each step only when its inputs changed.
 
+SHELL := /bin/bash
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin

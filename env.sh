@@ -1,6 +1,9 @@
 # source env.sh: this shell joins the FADM environment (the .venv and the built ros2_ws),
 # so the executables under ros2_ws/install/<package>/lib/<package>/ run; `make build` first.
-_fadm_root="$(cd "$(dirname "${BASH_SOURCE[0]:-$0}")" && pwd)"
+# bash and zsh say where this file is; a plain POSIX sh does not, so there it must be
+# sourced from the repository's top folder.
+_fadm_root="$(cd "$(dirname "${BASH_SOURCE:-$0}")" && pwd)"
+[ -f "$_fadm_root/env.sh" ] || _fadm_root="$(pwd)"
 if [ ! -f "$_fadm_root/.venv/bin/activate" ] || [ ! -f "$_fadm_root/ros2_ws/install/local_setup.sh" ]; then
     echo "env.sh: run 'make build' in $_fadm_root first" >&2
     return 1 2>/dev/null || exit 1
