@@ -32,7 +32,8 @@ from fadm_control.probe import Inbox, Probe
 from fadm_control.tools import EXIT_FAILED, EXIT_NO_GRAPH, EXIT_REJECTED, ToolError, probe
 
 DISCOVERY_TIMEOUT = 5.0  # s to find the controller
-ACCEPT_TIMEOUT = 2.0  # s for controller/goal to show a goal
+ACCEPT_TIMEOUT = 5.0  # s for controller/goal to show a goal
+RESEND_PERIOD = 0.5  # s: discovery here can take seconds, so an unanswered goal is sent again
 CONFIRM_UPDATES = 3
 DEFAULT_TIMEOUT = 60.0  # s to reach a goal
 PROGRESS_PERIOD = 1.0  # s between progress lines when the output is not a terminal
@@ -117,9 +118,13 @@ class GoalSender:
         """Publish `goal`; wait until the controller shows it; the wall time it was accepted at."""
         msg = pose_to_msg((goal.x, goal.y, goal.yaw), seconds_to_stamp(time.time()))
         msg.header.frame_id = goal.frame
-        self.publisher.publish(msg)
         deadline = time.monotonic() + ACCEPT_TIMEOUT
+        resend = 0.0
         while time.monotonic() < deadline:
+            if time.monotonic() >= resend:
+                # The same message each time (same stamp): the controller takes it once more, harmlessly.
+                self.publisher.publish(msg)
+                resend = time.monotonic() + RESEND_PERIOD
             shown = self.in_force.last()
             if shown is not None and shown.header.stamp == msg.header.stamp:
                 x, y, yaw = pose_from_msg(shown)
