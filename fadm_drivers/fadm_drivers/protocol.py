@@ -23,7 +23,7 @@ import enum
 import math
 import struct
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Self
 
 PROTOCOL_VERSION = 1
 
@@ -433,11 +433,11 @@ class SyncRead:
 
 
 @dataclass(frozen=True)
-class Estop:
-    """Latch the e-stop (BROADCAST: every board, no replies)."""
+class _Broadcastable:
+    """A request with no payload, to one board or (the default) to all of them."""
 
     board_id: int = BROADCAST
-    instruction: ClassVar[Instruction] = Instruction.ESTOP
+    instruction: ClassVar[Instruction]
 
     @property
     def address(self) -> int:
@@ -448,30 +448,23 @@ class Estop:
         return b""
 
     @classmethod
-    def parse(cls, address: int, payload: bytes) -> Estop:
-        _expect(payload, 0, "ESTOP")
+    def parse(cls, address: int, payload: bytes) -> Self:
+        _expect(payload, 0, cls.instruction.name)
         return cls(address)
 
 
 @dataclass(frozen=True)
-class Clear:
+class Estop(_Broadcastable):
+    """Latch the e-stop (BROADCAST: every board, no replies)."""
+
+    instruction: ClassVar[Instruction] = Instruction.ESTOP
+
+
+@dataclass(frozen=True)
+class Clear(_Broadcastable):
     """Clear the e-stop and the latched faults whose cause is gone (BROADCAST: every board)."""
 
-    board_id: int = BROADCAST
     instruction: ClassVar[Instruction] = Instruction.CLEAR
-
-    @property
-    def address(self) -> int:
-        return self.board_id
-
-    def payload(self) -> bytes:
-        _check_id(self.board_id, broadcast=True)
-        return b""
-
-    @classmethod
-    def parse(cls, address: int, payload: bytes) -> Clear:
-        _expect(payload, 0, "CLEAR")
-        return cls(address)
 
 
 Request = Ping | Config | SyncWrite | SyncRead | Estop | Clear
