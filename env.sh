@@ -18,4 +18,7 @@ export FADM_ROOT="$_fadm_root"
 # Simulation stays on this machine unless the user says otherwise: two users on one network
 # must not drive each other's tables.
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+# and each user of a machine gets a ROS domain of their own (1..100, from the user id) unless
+# ROS_DOMAIN_ID is already set: the real testbed's machines agree on one explicitly.
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( $(id -u) % 100 + 1 ))}"
 unset _fadm_root

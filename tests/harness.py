@@ -7,7 +7,7 @@ import os
 from collections.abc import Callable, Iterator
 from typing import Any
 
-from fadm_control.graph import Graph, NodeSpec, isolated_environment
+from fadm_control.graph import Graph, NodeSpec, isolated_environment, release_domain
 from fadm_control.probe import Probe
 
 
@@ -39,6 +39,7 @@ class RosGraph:
             self.probe.close()
         finally:
             statuses = self.graph.stop()
+            release_domain(self.domain_id)
         return statuses
 
 

@@ -9,10 +9,12 @@ together; every process is ended when the graph stops, even after a failure.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import itertools
 import os
 import signal
 import subprocess
+import tempfile
 import threading
 import time
 from collections import deque
@@ -24,6 +26,9 @@ from typing import Any, TextIO
 from fadm_control.config import default_config_path
 
 _domain_counter = itertools.count()
+# ROS domain -> the open lock file that reserves it for this process.
+_domain_leases: dict[int, int] = {}
+DOMAIN_IDS = range(1, 101)  # Fast DDS ports stay below 65535 for these on Linux
 
 
 class GraphError(RuntimeError):
@@ -53,11 +58,47 @@ def parameter_text(value: Any) -> str:
     return str(value)
 
 
+def lease_domain() -> int:
+    """A ROS domain no other process on this machine has leased, held until `release_domain`.
+
+    The lease is an exclusive flock on a file named after the domain, so concurrent test runs
+    and benchmarks (other users, other sessions) never share a domain, and a crashed holder
+    frees its domains with its last file descriptor. Children do not inherit it (Popen closes
+    descriptors).
+    """
+    start = os.getpid() + next(_domain_counter)
+    for offset in range(len(DOMAIN_IDS)):
+        domain_id = DOMAIN_IDS[(start + offset) % len(DOMAIN_IDS)]
+        if domain_id in _domain_leases:
+            continue
+        path = Path(tempfile.gettempdir()) / f"fadm-ros-domain-{domain_id}.lock"
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _domain_leases[domain_id] = fd
+        return domain_id
+    raise GraphError(f"every ROS domain {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} is leased on this machine")
+
+
+def release_domain(domain_id: int) -> None:
+    """Give back a domain from `lease_domain` (nothing happens for one this process did not lease)."""
+    fd = _domain_leases.pop(domain_id, None)
+    if fd is not None:
+        os.close(fd)
+
+
 def isolated_environment(domain_id: int | None = None) -> dict[str, str]:
-    """The current environment with a ROS domain of its own and discovery kept to this machine."""
+    """The current environment with a ROS domain of its own and discovery kept to this machine.
+
+    Without `domain_id`, a domain is leased (`lease_domain`); the caller gives it back with
+    `release_domain` when its processes have ended, or it is freed when this process exits.
+    """
     env = dict(os.environ)
     if domain_id is None:
-        domain_id = (os.getpid() + next(_domain_counter)) % 100 + 1
+        domain_id = lease_domain()
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_STATIC_PEERS", None)

@@ -16,7 +16,7 @@ import time
 import uuid
 from pathlib import Path
 
-from fadm_control.graph import isolated_environment
+from fadm_control.graph import isolated_environment, release_domain
 
 FADM = [sys.executable, "-m", "fadm_control.tools"]
 TOKEN = "FADM_TEST_TOKEN"
@@ -48,6 +48,7 @@ class Fadm:
             process.stop(signal.SIGTERM)
         for pid in self.leftovers():
             os.kill(pid, signal.SIGKILL)
+        release_domain(self.domain_id)
 
     def leftovers(self) -> list[int]:
         """Processes carrying this instance's token."""

@@ -1,0 +1,62 @@
+"""ROS domains for isolated graphs: leased per process, never shared with another process."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from fadm_control.graph import GraphError, isolated_environment, lease_domain, release_domain
+
+
+def test_leases_in_one_process_are_distinct_until_released() -> None:
+    first, second = lease_domain(), lease_domain()
+    try:
+        assert first != second
+        assert 1 <= first <= 100 and 1 <= second <= 100
+    finally:
+        release_domain(first)
+        release_domain(second)
+
+
+def test_a_domain_held_by_another_process_is_skipped() -> None:
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            textwrap.dedent(
+                """
+                import sys
+                from fadm_control.graph import lease_domain
+                print(lease_domain(), flush=True)
+                sys.stdin.read()
+                """
+            ),
+        ],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout is not None
+        held = int(holder.stdout.readline())
+        mine: list[int] = []
+        try:
+            with pytest.raises(GraphError, match="every ROS domain"):
+                while True:
+                    mine.append(lease_domain())
+        finally:
+            for domain_id in mine:
+                release_domain(domain_id)
+        assert held not in mine
+    finally:
+        holder.communicate("")
+
+
+def test_the_environment_keeps_discovery_on_this_machine() -> None:
+    env = isolated_environment(domain_id=42)
+    assert env["ROS_DOMAIN_ID"] == "42"
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
+    assert "ROS_STATIC_PEERS" not in env
