@@ -41,7 +41,8 @@ from numpy.typing import NDArray  # noqa: E402
 from fadm_control.config import CellLayout, ObjectSpec, SharedConfig, read_params_file  # noqa: E402
 from fadm_sim.physics import ObjectPhysics  # noqa: E402
 
-DT = 0.005  # s, the sim's default physics_rate_hz of 200
+# s: one step at the sim's physics_rate_hz from config/fadm.yaml
+DT = 1.0 / float(read_params_file(ROOT / "config" / "fadm.yaml", "sim")["physics_rate_hz"])
 PAPER_START = np.array([0.4, -0.4, 2.6])
 TARGETS_US = {"3x3 testbed": 100.0, "100x100 grid": 2000.0}
 

@@ -8,11 +8,16 @@ one after the other (never two at once: they would time each other) and gathers 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import platform
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 HERE = Path(__file__).resolve().parent
 
@@ -26,7 +31,26 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
         ["--repeats", "3"],
         ["--repeats", "1", "--duration", "2", "--laws", "paper"],
     ),
+    "controller_latency": ("controller_latency.py", [], ["--poses", "20", "--seconds", "0.2"]),
+    "large_table": ("large_table.py", [], ["--duration", "1"]),
 }
+
+
+def describe_machine() -> dict[str, object]:
+    """Cores, CPU model, versions and load: what the figures were measured on."""
+    cpu = platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    return {
+        "cores": os.cpu_count(),
+        "cpu": cpu,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "load_average": " ".join(f"{value:.2f}" for value in os.getloadavg()),
+    }
 
 
 def main() -> int:
@@ -37,10 +61,14 @@ def main() -> int:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     results: dict[str, object] = {}
+    machine = describe_machine()
+    results["machine"] = machine
     report = [
         "# Benchmark results",
         "",
-        f"Run {time.strftime('%Y-%m-%d %H:%M:%S')}{' (smoke)' if args.smoke else ''}.",
+        f"Run {time.strftime('%Y-%m-%d %H:%M:%S')}{' (smoke)' if args.smoke else ''} on "
+        f"{machine['cores']} cores, {machine['cpu']}, Python {machine['python']}, numpy {machine['numpy']}, "
+        f"load average {machine['load_average']} at the start.",
     ]
     failed = []
     for name in args.only or BENCHMARKS:

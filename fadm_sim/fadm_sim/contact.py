@@ -119,10 +119,15 @@ def support_forces(points: ArrayLike, centre: ArrayLike, weight: float) -> Suppo
         raise ValueError(f"centre must have shape (2,), got {com.shape}")
     if not (math.isfinite(weight) and weight > 0.0):
         raise ValueError(f"weight must be finite and > 0, got {weight!r}")
-    offsets = wheels - com
     # A NaN or infinity among the wheels shows in the sum of their offsets.
-    if not (math.isfinite(float(offsets.sum())) and all(map(math.isfinite, com.tolist()))):
+    if not (math.isfinite(float((wheels - com).sum())) and all(map(math.isfinite, com.tolist()))):
         raise ValueError("points and centre must be finite")
+    return _support_forces(wheels, com, weight)
+
+
+def _support_forces(wheels: NDArray, com: NDArray, weight: float) -> SupportForces:
+    """`support_forces` of finite (k, 2) `wheels` and (2,) `com` (m), `weight` > 0 (N)."""
+    offsets = wheels - com
     count = wheels.shape[0]
     none = np.zeros(count)
     if count < 3:
@@ -306,9 +311,12 @@ class ContactModel:
 
     def support(self, pose: ArrayLike) -> Support:
         """Contacts and normal forces at `pose` (x, y m, yaw rad)."""
-        where = as_pose(pose)
-        contacts = self.footprint.covers(self.cells, where)
-        result = support_forces(self.cells[contacts], where[:2], self.weight)
+        return self.checked_support(as_pose(pose))
+
+    def checked_support(self, pose: NDArray) -> Support:
+        """`support` at a pose known to be a finite (3,) array (the simulator's own)."""
+        contacts = self.footprint.covers(self.cells, pose)
+        result = _support_forces(self.cells[contacts], pose[:2], self.weight)
         forces = np.zeros(self.cells.shape[0])
         forces[contacts] = result.forces
         return Support(contacts, forces, result.supported, result.reason)

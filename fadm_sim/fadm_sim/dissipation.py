@@ -135,9 +135,29 @@ def object_twist(
         raise ValueError(f"friction coefficients must be finite and >= 0, got {mu_roll!r}, {mu_lateral!r}")
     if count and float(force.min()) < 0.0:
         raise ValueError("normal forces must be >= 0")
-    a, b = wheel_rows(where, centre, rolling_direction, rim_speed)
-    weight = np.concatenate([mu_roll * force, mu_lateral * force])
-    return _minimise(a, b, weight, start, None if signs is None else np.asarray(signs, dtype=float))
+    middle, phi, speed = (np.asarray(v, dtype=float) for v in (centre, rolling_direction, rim_speed))
+    if not all(np.isfinite(v).all() for v in (where, middle, phi, speed, force)):
+        raise ValueError("points, centre, rolling directions, rim speeds and normal forces must be finite")
+    hint = None if signs is None else np.asarray(signs, dtype=float)
+    return checked_object_twist(where, middle, phi, speed, force, mu_roll, mu_lateral, start, hint)
+
+
+def checked_object_twist(
+    points: NDArray,
+    centre: NDArray,
+    rolling_direction: NDArray,
+    rim_speed: NDArray,
+    normal_force: NDArray,
+    mu_roll: float,
+    mu_lateral: float,
+    start: Sequence[int] | None,
+    signs: NDArray | None,
+) -> L1Solution:
+    """`object_twist` for a caller that has checked its arguments already (shapes, finite,
+    forces and coefficients >= 0): the simulator's step, which cannot afford checking twice."""
+    a, b = wheel_rows(points, centre, rolling_direction, rim_speed)
+    weight = np.concatenate([mu_roll * normal_force, mu_lateral * normal_force])
+    return _minimise(a, b, weight, start, signs)
 
 
 def weighted_l1(
@@ -168,19 +188,24 @@ def weighted_l1(
         )
     if m and float(weight.min()) < 0.0:
         raise ValueError("weights must be >= 0")
+    _check_finite(rows, target, weight)
     return _minimise(rows, target, weight, start, hint)
+
+
+def _check_finite(a: NDArray, b: NDArray, w: NDArray) -> None:
+    # One sum finds any NaN or infinity in a, and b . w any in b or w (inf * 0 is NaN too).
+    if not math.isfinite(float(a.sum()) + float(b @ w)):
+        raise ValueError("rows, speeds and weights must be finite")
 
 
 def _minimise(
     a: NDArray, b: NDArray, w: NDArray, start: Sequence[int] | None, signs: NDArray | None
 ) -> L1Solution:
-    """`weighted_l1` on arrays of checked shapes and non-negative weights."""
-    # One sum finds any NaN or infinity in a, and b . w any in b or w (inf * 0 is NaN too).
-    if not math.isfinite(float(a.sum()) + float(b @ w)):
-        raise ValueError("rows, speeds and weights must be finite")
+    """`weighted_l1` on finite arrays of checked shapes and non-negative weights."""
     m = b.size
     dual = np.zeros(m)
-    kept = np.flatnonzero(w > 0.0)
+    # Usually every row carries weight; finding that takes one reduction instead of a search.
+    kept = np.arange(m) if m and float(w.min()) > 0.0 else np.flatnonzero(w > 0.0)
     real = kept.size
     if real == 0:
         return L1Solution(np.zeros(3), 0.0, dual, 0.0, True, 0, ())
@@ -227,7 +252,7 @@ def _minimise(
         return L1Solution(walk.x, 0.0, dual, 0.0, True, pivots, ())
 
     multiplier = walk.side
-    multiplier[walk.basis] = [min(1.0, max(-1.0, u)) for u in walk.basic_dual.tolist()]
+    multiplier[walk.basis] = [min(1.0, max(-1.0, u)) for u in walk.basic_dual]
     if real == m and speeds.size == m:
         dual, basis_rows, residual = multiplier * w, tuple(walk.basis), walk.residual
     else:
@@ -338,7 +363,7 @@ def _line_median(residual: NDArray, slope: NDArray) -> tuple[int, float]:
     would make the vertex ill-conditioned, and its weight is negligible.
     """
     size = np.abs(slope)
-    moving = np.flatnonzero(size > PIVOT_TOLERANCE * float(size.max()))
+    moving = (size > PIVOT_TOLERANCE * float(size.max())).nonzero()[0]
     breaks = residual[moving] / -slope[moving]
     order = np.argsort(breaks, kind="stable")
     mass = np.cumsum(size[moving[order]])
@@ -392,7 +417,7 @@ class _Walk:
     side: NDArray[np.float64]  # sign taken for every residual, 0 for basic rows
     x: NDArray[np.float64]  # the vertex
     residual: NDArray[np.float64]  # rows @ x - target, 0 for basic rows
-    basic_dual: NDArray[np.float64]  # dual values of the basic rows
+    basic_dual: list[float]  # dual values of the basic rows
     pivots: int
 
 
@@ -413,15 +438,15 @@ def _walk(
     residual[basis] = 0.0
     size = np.abs(residual)
     if float(size.max()) <= COMPATIBLE_TOLERANCE * scale:
-        return _Walk(True, True, basis, side, x, residual, np.zeros(3), 0)
+        return _Walk(True, True, basis, side, x, residual, [0.0, 0.0, 0.0], 0)
     side = np.where(size > ZERO_RESIDUAL * scale, np.sign(residual), side)
     side[basis] = 0.0
     pivots = stalls = 0
     while True:
-        basic_dual = -((side @ rows) @ edges)
-        excess = np.abs(basic_dual)
-        leaving = int(np.argmax(excess))
-        surplus = float(excess[leaving]) - 1.0
+        # Three numbers: plain floats cost less than three more array operations.
+        basic_dual = [-u for u in ((side @ rows) @ edges).tolist()]
+        leaving = max(range(3), key=lambda i: abs(basic_dual[i]))
+        surplus = abs(basic_dual[leaving]) - 1.0
         if surplus <= DUAL_TOLERANCE or pivots == limit or stalls == stall:
             if pivots:
                 x = edges @ target[basis]
@@ -432,7 +457,7 @@ def _walk(
         slope = rows @ direction
         size = np.abs(slope)
         # Rows heading for zero: crossing one flips its sign and raises D's slope by 2 |slope_j|.
-        ahead = np.flatnonzero(side * slope < 0.0)
+        ahead = (side * slope < 0.0).nonzero()[0]
         distance = np.maximum(-residual[ahead] / slope[ahead], 0.0)
         order = np.argsort(distance, kind="stable")
         crossed = ahead[order]
@@ -450,7 +475,7 @@ def _walk(
         residual[entering] = 0.0
         # Swap row `leaving` of the basis for `entering`: the edges update by one outer product.
         change = rows[entering] @ edges
-        edges -= np.outer(edges[:, leaving] / change[leaving], change - _UNIT[leaving])
+        edges -= (edges[:, leaving, None] / change[leaving]) * (change - _UNIT[leaving])
         basis[leaving] = entering
         pivots += 1
 

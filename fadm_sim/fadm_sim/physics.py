@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from fadm_control.config import SharedConfig
 from fadm_control.se2 import wrap_scalar
 from fadm_sim.contact import ContactModel, as_pose
-from fadm_sim.dissipation import object_twist
+from fadm_sim.dissipation import checked_object_twist
 
 
 @dataclass(frozen=True)
@@ -112,16 +112,16 @@ class ObjectPhysics:
         # One product finds any NaN or infinity in either (inf * 0 is NaN as well).
         if not math.isfinite(float(direction @ speed) + float(direction.sum())):
             raise ValueError("rolling_direction and rim_speed must be finite")
-        support = self._contact.support(self.pose)
+        support = self._contact.checked_support(self.pose)
         if not support.supported:
             self._basis = ()
             return StepResult(
                 np.zeros(3), 0.0, support.contacts, support.normal_forces, False, support.reason
             )
-        touching = np.flatnonzero(support.contacts)
+        touching = support.contacts.nonzero()[0]
         contacts = support.contacts.tobytes()
         warm = bool(self._basis) and contacts == self._contacts
-        solution = object_twist(
+        solution = checked_object_twist(
             self._cells[touching],
             self.pose[:2],
             direction[touching],

@@ -1,0 +1,245 @@
+"""Benchmark: the controller node's latency, pose in to command out, across processes over DDS.
+
+The real `controller` executable runs in a process of its own (config/fadm.yaml, wall time, a
+goal set so that it tracks). This process publishes `object_pose` stamped with the wall time
+of sending and receives `cell_commands`, which carry the stamp of the pose they answer; the
+latency of a pose is the time from sending it to receiving its command, on one clock. It thus
+includes both DDS hops and this side's deserialisation, and bounds the controller's own share
+from above.
+
+Cases:
+
+* `latency`: one pose at a time (the next one once the answer is in, at most `--rate` Hz),
+  9 cells and 100x100 = 10^4 cells: median, p99, max;
+* `sustained`: poses at 1 kHz on a fixed schedule for `--seconds` s, as a 1 kHz motion-capture
+  system would send them, with the controller's `rate_hz` at 1000: a cycle is late when its
+  command arrives more than one period (1 ms) after the pose was sent, missed when it never
+  arrives. The late ones are listed.
+
+    python bench/controller_latency.py [--seconds 60] [--poses 2000] [--json PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+# Runnable from a clone without installing: the packages live in the source tree.
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT / package) for package in ("fadm_control", "fadm_sim", "fadm_drivers")]
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from geometry_msgs.msg import PoseStamped  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.experimental import EventsExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+
+from fadm_control.graph import Graph, NodeSpec, isolated_environment, release_domain  # noqa: E402
+from fadm_control.messages import pose_to_msg, seconds_to_stamp  # noqa: E402
+from fadm_control.node_runtime import (  # noqa: E402
+    GOAL_QOS,
+    LATCHED_QOS,
+    STREAM_PUBLISH_QOS,
+    STREAM_SUBSCRIBE_QOS,
+)
+
+TARGETS_US = {"median": 300.0, "p99": 1000.0}  # at 9 cells
+LATE_SHARE_TARGET = 0.001  # of the sustained cycles
+GOAL = (0.0, 0.0, 0.0)
+
+
+class Client:
+    """This process's node, spun from the calling thread only (no second thread to contend with)."""
+
+    def __init__(self, domain_id: int) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node("latency_bench", context=self.context)
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.answered: dict[int, float] = {}  # pose stamp (ns) -> time.monotonic() of its command
+        self.goal_seen = False
+        self.poses = self.node.create_publisher(PoseStamped, "object_pose", STREAM_PUBLISH_QOS)
+        self.goals = self.node.create_publisher(PoseStamped, "goal_pose", GOAL_QOS)
+        self.node.create_subscription(JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS)
+        self.node.create_subscription(PoseStamped, "controller/goal", self._on_goal, LATCHED_QOS)
+
+    def _on_commands(self, msg: JointState) -> None:
+        received = time.monotonic()
+        stamp = msg.header.stamp
+        self.answered.setdefault(stamp.sec * 1_000_000_000 + stamp.nanosec, received)
+
+    def _on_goal(self, _: PoseStamped) -> None:
+        self.goal_seen = True
+
+    def spin_until(self, deadline: float) -> None:
+        while (left := deadline - time.monotonic()) > 0.0:
+            self.executor.spin_once(timeout_sec=left)
+
+    def send_pose(self, index: int) -> tuple[int, float]:
+        """A pose near the goal (so that the law runs every time), stamped now: (stamp ns, sent at)."""
+        stamp = seconds_to_stamp(time.time())
+        pose = (0.05 * math.cos(index * 0.01), 0.05 * math.sin(index * 0.01), 0.1)
+        msg = pose_to_msg(pose, stamp)
+        sent = time.monotonic()
+        self.poses.publish(msg)
+        return stamp.sec * 1_000_000_000 + stamp.nanosec, sent
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def start_controller(graph: Graph, client: Client, overrides: dict[str, Any]) -> None:
+    graph.start(NodeSpec("fadm_control", "controller", overrides))
+    goal = pose_to_msg(GOAL, seconds_to_stamp(0.0))
+    deadline = time.monotonic() + 60.0
+    while not client.goal_seen:
+        if time.monotonic() > deadline or graph.dead():
+            raise RuntimeError(f"the controller did not take the goal\n{graph.output()}")
+        client.goals.publish(goal)
+        client.spin_until(time.monotonic() + 0.1)
+    # Warm-up: discovery settles, the first messages allocate.
+    for index in range(200):
+        client.send_pose(index)
+        client.spin_until(time.monotonic() + 0.005)
+
+
+def percentiles_us(latencies_s: list[float]) -> dict[str, float]:
+    values = np.array(latencies_s) * 1e6
+    return {
+        "median_us": float(np.median(values)),
+        "p99_us": float(np.percentile(values, 99)),
+        "max_us": float(values.max()),
+        "min_us": float(values.min()),
+    }
+
+
+def ping_pong(client: Client, poses: int, rate_hz: float) -> dict[str, Any]:
+    latencies, missed = [], 0
+    for index in range(poses):
+        stamp, sent = client.send_pose(index)
+        deadline = sent + 1.0
+        while stamp not in client.answered and time.monotonic() < deadline:
+            client.executor.spin_once(timeout_sec=deadline - time.monotonic())
+        if stamp in client.answered:
+            latencies.append(client.answered[stamp] - sent)
+        else:
+            missed += 1
+        client.spin_until(sent + 1.0 / rate_hz)
+    return {"poses": poses, "missed": missed, **percentiles_us(latencies)}
+
+
+def sustained(client: Client, seconds: float, rate_hz: float) -> dict[str, Any]:
+    period = 1.0 / rate_hz
+    sent: list[tuple[int, float]] = []
+    begin = time.monotonic() + 0.01
+    count = int(seconds * rate_hz)
+    for index in range(count):
+        client.spin_until(begin + index * period)
+        sent.append(client.send_pose(index))
+    client.spin_until(time.monotonic() + 0.5)  # the last answers
+    latencies, late, missed = [], [], 0
+    for index, (stamp, at) in enumerate(sent):
+        answered = client.answered.get(stamp)
+        if answered is None:
+            missed += 1
+            continue
+        latency = answered - at
+        latencies.append(latency)
+        if latency > period:
+            late.append({"cycle": index, "t_s": round(at - begin, 4), "latency_us": round(latency * 1e6, 1)})
+    return {
+        "rate_hz": rate_hz,
+        "seconds": seconds,
+        "cycles": count,
+        "late": len(late),
+        "missed": missed,
+        "late_share": (len(late) + missed) / count,
+        "late_cycles": late[:50],
+        **percentiles_us(latencies),
+    }
+
+
+def run_case(cells: int, overrides: dict[str, Any], measure: Any) -> dict[str, Any]:
+    env = isolated_environment()
+    domain = int(env["ROS_DOMAIN_ID"])
+    client = Client(domain)
+    try:
+        with Graph(env) as graph:
+            start_controller(graph, client, overrides)
+            cpu_before = graph.nodes["controller"].cpu_seconds() or 0.0
+            wall_before = time.monotonic()
+            result = measure(client)
+            cpu = (graph.nodes["controller"].cpu_seconds() or 0.0) - cpu_before
+            result["controller_cpu_share"] = cpu / (time.monotonic() - wall_before)
+    finally:
+        client.close()
+        release_domain(domain)
+    return {"cells": cells, **result}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--poses", type=int, default=2000, help="poses per latency case (9 cells)")
+    parser.add_argument("--seconds", type=float, default=60.0, help="length of the 1 kHz run")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    grid = {"grid.rows": 100, "grid.cols": 100}
+    rows: list[dict[str, Any]] = []
+    latency_cases = [
+        (9, {}, args.poses, 100.0),
+        (10_000, grid, max(args.poses // 10, 10), 20.0),
+    ]
+    for cells, overrides, poses, rate in latency_cases:
+        result = run_case(cells, overrides, lambda c, p=poses, r=rate: ping_pong(c, p, r))
+        rows.append({"case": "latency", **result})
+    rows.append(
+        {
+            "case": "sustained",
+            **run_case(9, {"rate_hz": 1000.0}, lambda c: sustained(c, args.seconds, 1000.0)),
+        }
+    )
+    machine = f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}"
+    print(
+        "controller latency, pose sent -> command received, across processes; "
+        f"{machine}, Python {sys.version.split()[0]}"
+    )
+    print("| case | cells | poses | median us | p99 us | max us | missed | late | controller CPU |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for row in rows:
+        poses = row.get("poses", row.get("cycles"))
+        late = row.get("late", "-")
+        print(
+            f"| {row['case']} | {row['cells']} | {poses} | {row['median_us']:.0f} | {row['p99_us']:.0f} | "
+            f"{row['max_us']:.0f} | {row['missed']} | {late} | {100 * row['controller_cpu_share']:.0f}% |"
+        )
+    nine = rows[0]
+    print(
+        f"\n9 cells: median {nine['median_us']:.0f} us (target < {TARGETS_US['median']:.0f}), "
+        f"p99 {nine['p99_us']:.0f} us (target < {TARGETS_US['p99']:.0f})"
+    )
+    run = rows[-1]
+    print(
+        f"1 kHz for {run['seconds']:g} s: {run['late']} late and {run['missed']} missed of {run['cycles']} "
+        f"({100 * run['late_share']:.3f}%, target < {100 * LATE_SHARE_TARGET:g}%)"
+    )
+    for cycle in run["late_cycles"][:10]:
+        print(f"  late: cycle {cycle['cycle']} at {cycle['t_s']} s, {cycle['latency_us']} us")
+    if args.json:
+        args.json.write_text(json.dumps({"targets_us": TARGETS_US, "results": rows}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
