@@ -12,7 +12,7 @@ PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/package.xml $(p)/setup.py $(p)/set
 SOURCES := $(PACKAGES) tests bench
 RUN := . ./env.sh &&
 
-.PHONY: all demo test lint typecheck unit build bench bench-smoke hil bench-hil clean
+.PHONY: all demo test lint typecheck unit build bench bench-smoke hil bench-hil clean fuzz soak
 
 all: build
 
@@ -56,6 +56,14 @@ hil: build
 
 bench-hil: build
 	$(RUN) python bench/hil_latency.py
+
+# The long serial fuzzing campaign (tests run 20,000 frames of it): decoder, boards, bus master.
+fuzz: build
+	$(RUN) python -m fadm_drivers.fuzz --frames 1000000
+
+# One hour of sim time of goal tours, memory and CPU sampled (the fault-tolerance soak).
+soak: build
+	$(RUN) python bench/soak.py --sim-seconds 3600 --json bench/results/soak.json
 
 demo: build
 	$(RUN) python -m fadm_sim.experiment

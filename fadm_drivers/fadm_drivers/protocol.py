@@ -660,6 +660,8 @@ class FrameDecoder:
                 and now - self._last_byte_time > self.idle_timeout
             ):
                 self._discard(events, "idle")
+                # The silence ends an overlong run too: the next frame must not be dropped with it.
+                self._overrun = False
             self._last_byte_time = now
         start = 0
         while start < len(data):

@@ -458,6 +458,15 @@ def test_overlong_garbage_is_bounded_and_dropped() -> None:
     assert len(decoder.feed(longest)) == 1  # the bound never cuts a valid frame
 
 
+def test_an_idle_gap_ends_an_overlong_run_as_it_ends_a_torn_frame() -> None:
+    # Found by fadm_drivers.fuzz: the gap used to leave the decoder dropping the next frame.
+    decoder = FrameDecoder(idle_timeout=0.005)
+    decoder.feed(b"\x55" * 300, now=0.0)
+    assert [p.seq for p in decoder.feed(encode_request(Ping(3), 1), now=0.001)] == []  # too soon
+    decoder.feed(b"\x55" * 300, now=0.002)
+    assert [p.seq for p in decoder.feed(encode_request(Ping(3), 2), now=0.010)] == [2]
+
+
 def test_idle_delimiters_are_ignored() -> None:
     decoder = FrameDecoder()
     assert decoder.feed(b"\x00" * 10) == []
