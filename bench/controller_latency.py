@@ -22,6 +22,7 @@ Cases:
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import os
@@ -37,6 +38,7 @@ sys.path[:0] = [str(ROOT / package) for package in ("fadm_control", "fadm_sim", 
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from geometry_msgs.msg import PoseStamped  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.experimental import EventsExecutor  # noqa: E402
@@ -68,10 +70,12 @@ class Client:
         self.executor.add_node(self.node)
         self.answered: dict[int, float] = {}  # pose stamp (ns) -> time.monotonic() of its command
         self.goal_seen = False
+        self.health: dict[str, str] = {}  # the controller's last /diagnostics values
         self.poses = self.node.create_publisher(PoseStamped, "object_pose", STREAM_PUBLISH_QOS)
         self.goals = self.node.create_publisher(PoseStamped, "goal_pose", GOAL_QOS)
         self.node.create_subscription(JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS)
         self.node.create_subscription(PoseStamped, "controller/goal", self._on_goal, LATCHED_QOS)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
 
     def _on_commands(self, msg: JointState) -> None:
         received = time.monotonic()
@@ -80,6 +84,11 @@ class Client:
 
     def _on_goal(self, _: PoseStamped) -> None:
         self.goal_seen = True
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == "controller":
+                self.health = {item.key: item.value for item in status.values}
 
     def spin_until(self, deadline: float) -> None:
         while (left := deadline - time.monotonic()) > 0.0:
@@ -113,6 +122,9 @@ def start_controller(graph: Graph, client: Client, overrides: dict[str, Any]) ->
     for index in range(200):
         client.send_pose(index)
         client.spin_until(time.monotonic() + 0.005)
+    # As the nodes do (node_runtime.run): collections must not walk rclpy's objects mid-run.
+    gc.collect()
+    gc.freeze()
 
 
 def percentiles_us(latencies_s: list[float]) -> dict[str, float]:
@@ -148,7 +160,7 @@ def sustained(client: Client, seconds: float, rate_hz: float) -> dict[str, Any]:
     for index in range(count):
         client.spin_until(begin + index * period)
         sent.append(client.send_pose(index))
-    client.spin_until(time.monotonic() + 0.5)  # the last answers
+    client.spin_until(time.monotonic() + 1.5)  # the last answers, and a /diagnostics after them
     latencies, late, missed = [], [], 0
     for index, (stamp, at) in enumerate(sent):
         answered = client.answered.get(stamp)
@@ -167,6 +179,10 @@ def sustained(client: Client, seconds: float, rate_hz: float) -> dict[str, Any]:
         "missed": missed,
         "late_share": (len(late) + missed) / count,
         "late_cycles": late[:50],
+        "controller_says": {
+            key: client.health.get(key)
+            for key in ("cycles", "late_cycles", "last_late_cycle", "longest_cycle_ms")
+        },
         **percentiles_us(latencies),
     }
 
@@ -236,6 +252,12 @@ def main() -> int:
     )
     for cycle in run["late_cycles"][:10]:
         print(f"  late: cycle {cycle['cycle']} at {cycle['t_s']} s, {cycle['latency_us']} us")
+    said = run["controller_says"]
+    print(
+        f"the controller's own count (its /diagnostics, warm-up included): {said['cycles']} cycles, "
+        f"{said['late_cycles']} late, longest {said['longest_cycle_ms']} ms; "
+        f"last late: {said['last_late_cycle']}"
+    )
     if args.json:
         args.json.write_text(json.dumps({"targets_us": TARGETS_US, "results": rows}, indent=2) + "\n")
     return 0

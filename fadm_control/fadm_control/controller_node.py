@@ -5,12 +5,24 @@ publishes `cell_commands` on every pose and, when poses come slower, at `rate_hz
 with the stamp of the pose they come from; `~/tracking_error` (Vector3Stamped: x, y in m,
 z = yaw in rad, pose - goal),
 `~/goal_reached` (Bool, latched), `~/goal` (PoseStamped, latched: the goal in force),
-`/diagnostics` once a second and on every change of state.
+`/diagnostics` once a second and on every change of state (and on every rejected goal).
+
+Bad input (see fadm_control.controller for the rules): a refused pose is answered at once by a
+stop, a refused goal leaves the previous one; each is counted in `/diagnostics`
+(`rejected_poses`, `rejected_goals`, with the last reason of each) and logged as a warning, at
+most once a second for poses (a broken estimator sends 50 a second), every time for goals.
+A quaternion need not be normalised: any finite, non-zero one gives the yaw of its direction;
+a zero or non-finite one is refused. A command answering a refused pose carries that pose's
+stamp (so that the sim's lockstep takes it as the answer), except a stamp more than
+`pose_timeout` ahead of the clock, which comes from another clock: such commands are stamped
+zero, and so are those after the clock went back by more than that (a restarted sim), until
+a new pose comes.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 
 from builtin_interfaces.msg import Time as TimeMsg
@@ -23,11 +35,11 @@ from std_msgs.msg import Bool
 from visualization_msgs.msg import MarkerArray
 
 from fadm_control.config import ControllerConfig
-from fadm_control.controller import Controller, Decision
+from fadm_control.controller import Controller, CycleMonitor, Decision
 from fadm_control.markers import MARKERS_PERIOD, controller_view
 from fadm_control.messages import (
     Health,
-    JointCodec,
+    JointWireCodec,
     diagnostics,
     pose_from_msg,
     pose_to_msg,
@@ -51,8 +63,9 @@ class ControllerNode(Node):
         declare_parameters(self)
         config = load_config(self, ControllerConfig.from_params, self._reconfigure)
         self._controller = Controller(config)
-        self._codec = JointCodec(config.shared.layout.count)
+        self._codec = JointWireCodec(config.shared.layout.count)
         self._rejected: Counter[str] = Counter()
+        self._last_rejection: dict[str, str] = {}
         self._pose_stamp: TimeMsg | None = None
         self._last: Decision | None = None
         self._commands = self.create_publisher(JointState, "cell_commands", STREAM_PUBLISH_QOS)
@@ -63,6 +76,7 @@ class ControllerNode(Node):
         self.create_subscription(PoseStamped, "object_pose", self._on_pose, STREAM_SUBSCRIBE_QOS)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, GOAL_QOS)
         self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
+        self._cycles = CycleMonitor(1.0 / config.rate_hz)
         self._last_pose_answer = -math.inf
         # Wall time: health must keep coming while the sim is paused or slow.
         self.create_timer(1.0, self._publish_diagnostics, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -81,28 +95,37 @@ class ControllerNode(Node):
         if rate_changed:
             self.destroy_timer(self._timer)
             self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
+            self._cycles.restart(1.0 / config.rate_hz)
         self.get_logger().info(
             f"parameters changed: law {config.law}, k = ({config.k1:g}, {config.k2:g}, {config.k3:g})"
         )
 
     def _reject(self, what: str, reason: str) -> None:
         self._rejected[what] += 1
-        self.get_logger().warning(
-            f"{what} rejected ({self._rejected[what]} so far): {reason}", throttle_duration_sec=1.0
-        )
+        self._last_rejection[what] = reason
+        message = f"{what} rejected ({self._rejected[what]} so far): {reason}"
+        # rclpy ties the throttle to each call site, so the two policies need two calls.
+        if what == "pose":
+            self.get_logger().warning(message, throttle_duration_sec=1.0)
+        else:
+            self.get_logger().warning(message)
 
     def _on_pose(self, msg: PoseStamped) -> None:
+        begin = time.perf_counter()
+        now = now_seconds(self)
+        fault: str | None
         try:
             pose = pose_from_msg(msg)
         except ValueError as exc:
-            self._reject("pose", str(exc))
-            return
-        fault = self._controller.set_pose(pose, stamp_to_seconds(msg.header.stamp), now_seconds(self))
+            fault = str(exc)
+            self._controller.refuse_pose(fault)
+        else:
+            fault = self._controller.set_pose(pose, stamp_to_seconds(msg.header.stamp), now)
         if fault is not None:
             self._reject("pose", fault)
         self._pose_stamp = msg.header.stamp
-        self._last_pose_answer = now_seconds(self)
-        self._publish()
+        self._last_pose_answer = now
+        self._publish(begin)
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
@@ -111,6 +134,7 @@ class ControllerNode(Node):
             reason = str(exc)
         if reason is not None:
             self._reject("goal", f"{reason}; keeping the previous goal {self._controller.goal}")
+            self._publish_diagnostics()
             return
         goal = self._controller.goal
         assert goal is not None
@@ -120,18 +144,34 @@ class ControllerNode(Node):
 
     def _on_timer(self) -> None:
         # The timer fills the gaps between poses: while they come at rate_hz or faster, each
-        # was answered already and a second command would only double the traffic.
-        if now_seconds(self) - self._last_pose_answer >= 1.5 / self._controller.config.rate_hz:
-            self._publish()
+        # was answered already and a second command would only double the traffic. A clock
+        # that went back (a restarted sim) leaves the last answer in its future: no gap to wait for.
+        begin = time.perf_counter()
+        since_answer = now_seconds(self) - self._last_pose_answer
+        if since_answer < 0.0:
+            self._cycles.restart(self._cycles.period)
+        if not 0.0 <= since_answer < 1.5 / self._controller.config.rate_hz:
+            self._publish(begin)
 
-    def _publish(self) -> None:
-        decision = self._controller.update(now_seconds(self))
+    def _publish(self, begin: float | None = None) -> None:
+        """Compute and publish the command; a control cycle when `begin` (time.perf_counter()
+        at the start of the pose or timer callback) is given."""
+        now = now_seconds(self)
+        decision = self._controller.update(now)
         # Stamped with the pose the command comes from; zero before any pose, so that nothing
-        # (a latency probe, the sim's lockstep) takes a stop command for an answer to a pose.
-        stamp = self._pose_stamp if self._pose_stamp is not None else TimeMsg()
+        # (a latency probe, the sim's lockstep) takes a stop command for an answer to a pose,
+        # and zero for a stamp from another clock, which the sim would hold the command back for.
+        pose_stamp = self._pose_stamp
+        if pose_stamp is None or self._controller.from_the_future(stamp_to_seconds(pose_stamp), now):
+            stamp = TimeMsg()
+        else:
+            stamp = pose_stamp
         commands = decision.commands
-        self._commands.publish(self._codec.commands(stamp, commands.steer_angle, commands.wheel_rate))
-        if decision.error is not None:
+        self._commands.publish(self._codec.commands_bytes(stamp, commands.steer_angle, commands.wheel_rate))
+        if begin is not None:
+            self._cycles.record(time.perf_counter() - begin, now)
+        # Nobody listening (a latency benchmark, a bare graph): skip building what no one would read.
+        if decision.error is not None and self._tracking_error.get_subscription_count():
             error = Vector3Stamped()
             error.header.stamp = stamp
             error.header.frame_id = "table"
@@ -160,6 +200,13 @@ class ControllerNode(Node):
             "desaturation_scale": f"{decision.commands.scale:.4f}",
             "rejected_poses": str(self._rejected["pose"]),
             "rejected_goals": str(self._rejected["goal"]),
+            "last_rejected_pose": self._last_rejection.get("pose", "none"),
+            "last_rejected_goal": self._last_rejection.get("goal", "none"),
+            "clock_jumps_back": str(self._controller.clock_jumps),
+            "cycles": str(self._cycles.cycles),
+            "late_cycles": str(self._cycles.late),
+            "last_late_cycle": self._cycles.last_late,
+            "longest_cycle_ms": f"{1e3 * self._cycles.longest:.3f}",
         }
         if decision.error is not None:
             values.update(

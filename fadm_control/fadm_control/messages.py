@@ -1,4 +1,6 @@
-"""Conversions between FADM's arrays and ROS messages, shared by every node (no rclpy, only message types).
+"""Conversions between FADM's arrays and ROS messages, shared by every node.
+
+No node machinery: only message types, and rclpy.serialization for messages taken as bytes.
 
 Per-cell joints are `cell_<k>_steer` and `cell_<k>_wheel`, interleaved in that order. Arrays
 are handed to messages as `array.array('d')`, which the generated setters take without a
@@ -16,9 +18,11 @@ from builtin_interfaces.msg import Time as TimeMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from numpy.typing import NDArray
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from fadm_control.se2 import quaternion_from_yaw, yaw_from_quaternion
+from fadm_control.joint_wire import JointStateWire
+from fadm_control.se2 import quaternion_from_yaw, wrap_angle, yaw_from_quaternion
 
 FRAME = "table"
 FloatArray = NDArray[np.float64]
@@ -39,11 +43,12 @@ def pose_from_msg(msg: PoseStamped) -> tuple[float, float, float]:
     if msg.header.frame_id not in ("", FRAME):
         raise ValueError(f"frame {msg.header.frame_id!r} is not {FRAME!r} (no tf lookup is done)")
     q = msg.pose.orientation
-    norm = math.sqrt(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w)
+    # hypot and the division: a scaled quaternion with huge components must not overflow.
+    norm = math.hypot(q.x, q.y, q.z, q.w)
     if not math.isfinite(norm) or norm < 1e-6:
         raise ValueError(f"orientation quaternion ({q.x}, {q.y}, {q.z}, {q.w}) is not a rotation")
     p = msg.pose.position
-    return p.x, p.y, yaw_from_quaternion(q.x, q.y, q.z, q.w)
+    return p.x, p.y, yaw_from_quaternion(q.x / norm, q.y / norm, q.z / norm, q.w / norm)
 
 
 def pose_to_msg(pose: tuple[float, float, float] | FloatArray, stamp: TimeMsg) -> PoseStamped:
@@ -69,6 +74,72 @@ def _interleave(steer: FloatArray, wheel: FloatArray) -> FloatArray:
     both[0::2] = steer
     both[1::2] = wheel
     return both
+
+
+# Relative slack before a wheel rate counts as out of range: the controller's top rate,
+# max_wheel_speed / wheel_radius, may round a hair above actuator.wheel_rate_max when the two
+# are configured equal.
+RATE_LIMIT_SLACK = 1e-9
+
+
+@dataclass(frozen=True)
+class CellCommands:
+    """The setpoints one `cell_commands` message gives the cells `cells`, made safe to act on.
+
+    Arrays are per entry of `cells`. NaN means "no command" for that field.
+    """
+
+    cells: NDArray[np.intp]
+    steer_angle: FloatArray  # rad, within (-pi, pi]
+    wheel_rate: FloatArray  # rad/s, within +-wheel_rate_max
+    present: NDArray[np.bool_]  # the message names the cell
+    non_finite: NDArray[np.bool_]  # named, but its steer position or wheel velocity is NaN, inf or absent
+    out_of_range: NDArray[np.bool_]  # wheel rate beyond the limit (clamped), angle beyond +-pi (wrapped)
+    wheel_rate_max: float  # rad/s, the limit applied
+
+    @classmethod
+    def made_safe(
+        cls,
+        steer_angle: FloatArray,
+        wheel_rate: FloatArray,
+        present: NDArray[np.bool_],
+        wheel_rate_max: float,
+        cells: NDArray[np.intp] | None = None,
+    ) -> CellCommands:
+        """The setpoints `JointCodec.unpack` read from `cell_commands`, for `cells` (default all), made safe.
+
+        Per field, a NaN or inf becomes NaN ("no command"); a wheel rate beyond +-`wheel_rate_max`
+        (rad/s) is clamped and a steering angle outside [-pi, pi] wrapped; each case is flagged
+        so that it can be counted. (A malformed message, which `unpack` refuses, is dropped
+        whole; repeated names above all: two setpoints for one joint leave no way to know which
+        was meant.)
+        """
+        chosen = np.arange(steer_angle.size) if cells is None else np.asarray(cells, dtype=np.intp)
+        steer, rate, named = steer_angle[chosen], wheel_rate[chosen], present[chosen]
+        steer_given, rate_given = np.isfinite(steer), np.isfinite(rate)
+        steer = np.where(steer_given, steer, np.nan)
+        rate = np.where(rate_given, rate, np.nan)
+        # NaN compares false: a missing setpoint is never out of range.
+        steer_out = np.abs(steer) > np.pi
+        rate_out = np.abs(rate) > wheel_rate_max * (1.0 + RATE_LIMIT_SLACK)
+        return cls(
+            cells=chosen,
+            steer_angle=np.where(steer_out, wrap_angle(steer), steer),
+            wheel_rate=np.clip(rate, -wheel_rate_max, wheel_rate_max),
+            present=named,
+            non_finite=named & ~(steer_given & rate_given),
+            out_of_range=steer_out | rate_out,
+            wheel_rate_max=wheel_rate_max,
+        )
+
+    def non_finite_reason(self) -> str:
+        return f"non-finite setpoints for cells {self.cells[self.non_finite].tolist()}"
+
+    def out_of_range_reason(self) -> str:
+        return (
+            f"setpoints out of range for cells {self.cells[self.out_of_range].tolist()}: wheel rates "
+            f"clamped to +-{self.wheel_rate_max:g} rad/s, steering angles wrapped to (-pi, pi]"
+        )
 
 
 class JointCodec:
@@ -152,6 +223,51 @@ class JointCodec:
             velocity[1::2],
             present[0::2] | present[1::2],
         )
+
+
+class JointWireCodec(JointCodec):
+    """`JointCodec` for serialized messages (bytes): what a publisher sends as it is and a
+    subscription created with `raw=True` receives. At 10^4 cells this is 30 times cheaper than
+    rclpy's conversion of every name (see `joint_wire`); other messages (partial, reordered,
+    from other tools) are decoded the general way."""
+
+    def __init__(self, count: int) -> None:
+        super().__init__(count)
+        self._wire = JointStateWire(self.names)
+
+    def commands_bytes(self, stamp: TimeMsg, steer_angle: FloatArray, wheel_rate: FloatArray) -> bytes:
+        """`commands`, serialized."""
+        return self._wire.encode(
+            stamp.sec, stamp.nanosec, _interleave(steer_angle, self._nan), _interleave(self._nan, wheel_rate)
+        )
+
+    def states_bytes(
+        self,
+        stamp: TimeMsg,
+        steer_angle: FloatArray,
+        steer_rate: FloatArray,
+        wheel_angle: FloatArray,
+        wheel_rate: FloatArray,
+    ) -> bytes:
+        """`states` of every cell, serialized."""
+        return self._wire.encode(
+            stamp.sec,
+            stamp.nanosec,
+            _interleave(steer_angle, wheel_angle),
+            _interleave(steer_rate, wheel_rate),
+        )
+
+    def unpack_bytes(
+        self, data: bytes
+    ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+        """(header stamp in s, then what `unpack` gives) of a serialized JointState."""
+        decoded = self._wire.decode(data)
+        if decoded is None:
+            msg = deserialize_message(data, JointState)
+            return (stamp_to_seconds(msg.header.stamp), *self.unpack(msg))
+        stamp_ns, position, velocity = decoded
+        present = np.ones(self.count, dtype=bool)
+        return stamp_ns * 1e-9, position[0::2], velocity[0::2], position[1::2], velocity[1::2], present
 
 
 @dataclass(frozen=True)

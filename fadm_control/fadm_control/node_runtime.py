@@ -2,23 +2,26 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any, TypeVar, cast
 
 import rclpy
-from rcl_interfaces.msg import SetParametersResult
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 
-from fadm_control.config import ConfigError, node_defaults
+from fadm_control.config import ConfigError, load_params_document, node_defaults, refuse_fixed_changes
 
 Config = TypeVar("Config")
 
@@ -28,20 +31,27 @@ Config = TypeVar("Config")
 EXECUTOR_ENV = "FADM_EXECUTOR"
 
 OPTIONAL_ARRAYS = ("cell_x", "cell_y", "object.vertices_x", "object.vertices_y")
+# Every FADM parameter is declared dynamically typed: its type is checked by the node's config
+# loader (fadm_control.config), which names the parameter, takes an int where a float is meant
+# and says what it wanted. rcl's static typing would end a node on `k1: fast` with a traceback
+# and refuse `ros2 param set controller k1 1`. (A descriptor each: rclpy keeps and edits it.)
+RCLError = _rclpy.RCLError  # what rclpy.init raises for a command line or parameters file rcl cannot parse
 
 
-def declare_parameters(node: Node, extra_optional: Sequence[str] = ()) -> None:
-    """Declare every parameter `config/fadm.yaml` gives this node, with the file's values as defaults.
+def declare_parameters(
+    node: Node, defaults: Mapping[str, Any] | None = None, optional: Sequence[str] = ()
+) -> None:
+    """Declare every parameter of `defaults` (default: what config/fadm.yaml gives this node by its
+    name) with those values, and OPTIONAL_ARRAYS and `optional` without a value unless set.
 
-    The arrays that may stay unset (`cell_x`, ...) are declared without a value; a parameters
-    file or `-p` on the command line sets them.
+    A parameters file or `-p` on the command line overrides any of them.
     """
-    defaults = node_defaults(node.get_name())
+    defaults = node_defaults(node.get_name()) if defaults is None else defaults
     for name, value in defaults.items():
-        node.declare_parameter(name, value)
-    for name in (*OPTIONAL_ARRAYS, *extra_optional):
+        node.declare_parameter(name, value, ParameterDescriptor(dynamic_typing=True))
+    for name in (*OPTIONAL_ARRAYS, *optional):
         if name not in defaults:
-            node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY)
+            node.declare_parameter(name, None, ParameterDescriptor(dynamic_typing=True))
 
 
 def parameter_values(node: Node, changes: Sequence[Parameter] = ()) -> dict[str, Any]:
@@ -49,27 +59,35 @@ def parameter_values(node: Node, changes: Sequence[Parameter] = ()) -> dict[str,
     # rclpy annotates this as returning values; it returns Parameter objects, unset ones included.
     declared = cast(dict[str, Parameter], node.get_parameters_by_prefix(""))
     values = {name: param.value for name, param in declared.items() if param.type_ != Parameter.Type.NOT_SET}
-    for param in changes:
-        if param.type_ == Parameter.Type.NOT_SET:
-            values.pop(param.name, None)
-        else:
-            values[param.name] = param.value
+    values.update({param.name: param.value for param in changes})
     return values
 
 
 def load_config(
-    node: Node, build: Callable[[dict[str, Any]], Config], apply: Callable[[Config], None]
+    node: Node,
+    build: Callable[[dict[str, Any]], Config],
+    apply: Callable[[Config], None],
+    changeable: Collection[str] | None = None,
 ) -> Config:
     """Build the node's typed config now, and on every later change.
 
-    A change that `build` refuses (ConfigError) is refused as a whole, with its reason, so
-    `ros2 param set controller k1 -1` fails and the node keeps its old values.
+    A change is refused as a whole, with its reason, when `build` refuses the result
+    (ConfigError), when it touches a parameter outside `changeable` (None: any but the cell
+    layout, see config.refuse_fixed_changes), or when it would delete a parameter (rclpy
+    undeclares a dynamically typed one set to "not set"). So `ros2 param set controller k1 -1`
+    fails and the node keeps its old values.
     """
     config = build(parameter_values(node))
     proposed: dict[str, Config] = {}
 
     def check(params: list[Parameter]) -> SetParametersResult:
+        proposed.pop("config", None)
         try:
+            deleted = [param.name for param in params if param.type_ == Parameter.Type.NOT_SET]
+            if deleted:
+                raise ConfigError(f"parameters cannot be deleted: {deleted}; set [] to unset an array")
+            changes = {param.name: param.value for param in params}
+            refuse_fixed_changes(parameter_values(node), changes, changeable)
             proposed["config"] = build(parameter_values(node, params))
         except (ConfigError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
@@ -84,6 +102,11 @@ def load_config(
     return config
 
 
+def params_files(args: Sequence[str]) -> list[str]:
+    """The paths given with `--params-file` in a command line."""
+    return [args[i + 1] for i, arg in enumerate(args[:-1]) if arg == "--params-file"]
+
+
 def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, spin the node until SIGINT or SIGTERM, then let it stop safely and exit.
 
@@ -91,11 +114,18 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     last stop command; here a signal only ends the spin loop, then `node.on_shutdown()` runs.
     A node that owns time (the sim) brings its own `loop(executor, stop)` instead of timers.
     The executor is rclpy's EventsExecutor unless $FADM_EXECUTOR is `single`.
-    A configuration error ends the process with status 2 and the reason on stderr.
+    A configuration error (a parameters file missing or not YAML, a command line rcl cannot
+    parse, a parameter of the wrong type or out of range) ends the process with status 2 and
+    the reason on stderr.
     """
-    rclpy.init(
-        args=list(args) if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO
-    )
+    argv = list(args) if args is not None else sys.argv
+    try:
+        for path in params_files(argv):
+            load_params_document(path)
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except (ConfigError, RCLError) as exc:
+        print(f"configuration error: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
@@ -104,12 +134,18 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
         node = make_node()
         executor = SingleThreadedExecutor() if os.environ.get(EXECUTOR_ENV) == "single" else EventsExecutor()
         executor.add_node(node)
+        # Everything built so far lives as long as the node: out of the collector's sight, a
+        # collection no longer walks rclpy's and numpy's objects between two messages (it took
+        # 28% of the controller's time at 1 kHz, and single cycles of up to 12 ms).
+        gc.collect()
+        gc.freeze()
         loop = getattr(node, "loop", None)
         if loop is not None:
             loop(executor, stop)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
-    except ConfigError as exc:
+    except (ConfigError, InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        # The latter two: rclpy's own parameters (use_sim_time) of the wrong type or refused.
         print(f"configuration error: {exc}", file=sys.stderr)
         return 2
     except ExternalShutdownException:

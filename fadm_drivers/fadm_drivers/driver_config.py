@@ -7,7 +7,6 @@ layout) and `board_ids` (int array of the same length, default cell k -> board i
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 from fadm_control.config import (
@@ -17,7 +16,9 @@ from fadm_control.config import (
     SharedConfig,
     boolean,
     integer,
+    integer_array,
     number,
+    text,
 )
 from fadm_drivers.protocol import (
     MAX_BOARD_ID,
@@ -28,42 +29,21 @@ from fadm_drivers.protocol import (
     WATCHDOG_MS_MIN,
 )
 
-FAULT_KNOBS = ("drop_fraction", "corrupt_fraction", "silent_boards", "disconnect_for")
+FAULT_KNOBS = (
+    "drop_fraction",
+    "corrupt_fraction",
+    "request_corrupt_fraction",
+    "silent_boards",
+    "disconnect_for",
+)
 """The board_emulator parameters that change while it runs (the others need a restart)."""
 BOARD_MAP_ARRAYS = ("cells", "board_ids")
 """Optional int arrays of both nodes (declared without a value; a file or `-p` sets them)."""
 
 
-def text(params: Params, name: str) -> str:
-    """A non-empty string parameter."""
-    value = params.get(name)
-    if not isinstance(value, str) or not value:
-        raise ConfigError(f"parameter {name!r} must be a non-empty string, got {value!r}")
-    return value
-
-
-def integer_array(params: Params, name: str) -> tuple[int, ...] | None:
-    """An int array parameter without repeats; None when unset or empty.
-
-    Any sequence is taken: a parameter set through the service arrives as an `array.array`.
-    """
-    value = params.get(name)
-    if isinstance(value, str) or not isinstance(value, Sequence | None):
-        raise ConfigError(f"parameter {name!r} must be an array of integers, got {value!r}")
-    if value is None or len(value) == 0:
-        return None
-    if any(isinstance(v, bool) or not isinstance(v, int) for v in value):
-        raise ConfigError(f"parameter {name!r} must be an array of integers, got {value!r}")
-    if len(set(value)) != len(value):
-        raise ConfigError(f"parameter {name!r} lists a value twice: {list(value)}")
-    return tuple(int(v) for v in value)
-
-
 def fraction(params: Params, name: str) -> float:
-    value = number(params, name, minimum=0.0)
-    if value > 1.0:
-        raise ConfigError(f"parameter {name!r} must be within [0, 1], got {value!r}")
-    return value
+    """A share of messages, within [0, 1]."""
+    return number(params, name, minimum=0.0, maximum=1.0)
 
 
 def board_map(params: Params, cell_count: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
@@ -130,12 +110,8 @@ class DriverConfig:
             reply_timeout=number(params, "reply_timeout", positive=True),
             retries=integer(params, "retries", minimum=0),
             command_timeout=number(params, "command_timeout", positive=True),
-            watchdog_ms=integer(params, "watchdog_ms", minimum=WATCHDOG_MS_MIN),
+            watchdog_ms=integer(params, "watchdog_ms", minimum=WATCHDOG_MS_MIN, maximum=WATCHDOG_MS_MAX),
         )
-        if config.watchdog_ms > WATCHDOG_MS_MAX:
-            raise ConfigError(
-                f"parameter 'watchdog_ms' must be <= {WATCHDOG_MS_MAX}, got {config.watchdog_ms}"
-            )
         if 1.0 / config.cycle_rate_hz >= config.watchdog_ms / 1000.0:
             raise ConfigError(
                 f"parameter 'cycle_rate_hz' ({config.cycle_rate_hz:g}) is too low: the boards' watchdog "
@@ -156,8 +132,10 @@ class EmulatorConfig:
     seed: int  # of the fault-injection RNG
     drop_fraction: float  # of replies lost
     corrupt_fraction: float  # of replies with 1 to 3 bits flipped
+    request_corrupt_fraction: float  # of requests (driver to boards) with 1 to 3 bits flipped
     silent_boards: tuple[int, ...]  # board ids off the bus
     disconnect_for: float  # s the port stays away after a ~/disconnect call
+    ground_truth_rate_hz: float  # samples of the boards' true drives per second; 0: none
 
     @classmethod
     def from_params(cls, params: Params) -> EmulatorConfig:
@@ -173,8 +151,10 @@ class EmulatorConfig:
             seed=integer(params, "seed", minimum=0),
             drop_fraction=fraction(params, "drop_fraction"),
             corrupt_fraction=fraction(params, "corrupt_fraction"),
+            request_corrupt_fraction=fraction(params, "request_corrupt_fraction"),
             silent_boards=integer_array(params, "silent_boards") or (),
             disconnect_for=number(params, "disconnect_for", positive=True),
+            ground_truth_rate_hz=number(params, "ground_truth_rate_hz", minimum=0.0),
         )
         strangers = sorted(set(config.silent_boards) - set(board_ids))
         if strangers:

@@ -12,26 +12,20 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from fadm_control.config import node_defaults
 from fadm_control.node_runtime import declare_parameters
 from fadm_drivers.protocol import Flags
 
 
-def declare_node_parameters(node: Node, executable: str, integer_arrays: Sequence[str]) -> None:
+def declare_node_parameters(node: Node, executable: str, optional_arrays: Sequence[str]) -> None:
     """Declare the node's parameters, falling back on `executable`'s section of config/fadm.yaml.
 
-    `integer_arrays` are declared typed and without a value unless the file sets them: a YAML
+    `optional_arrays` are declared without a value unless the file or `-p` sets them: a YAML
     `[]` carries no type, so an unset list stays out of the file.
     """
-    declare_parameters(node)
-    for name, value in node_defaults(executable).items():
-        if not node.has_parameter(name):
-            node.declare_parameter(name, value)
-    for name in integer_arrays:
-        if not node.has_parameter(name):
-            node.declare_parameter(name, Parameter.Type.INTEGER_ARRAY)
+    defaults = {**node_defaults(executable), **node_defaults(node.get_name())}
+    declare_parameters(node, defaults, optional_arrays)
 
 
 def flag_names(flags: Flags) -> str:

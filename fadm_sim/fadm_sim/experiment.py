@@ -61,7 +61,8 @@ class Result:
     measured: NDArray[np.float64]  # (m, 4): exposure time (s), x, y, yaw as the camera saw it
     wall_time: float  # s from the first to the last true pose
     tolerance: tuple[float, float]  # (m, rad) used for the settling time
-    cpu_seconds: dict[str, float] = field(default_factory=dict)  # per node, over the whole run
+    # CPU s per node, from the start of sim time to the end
+    cpu_seconds: dict[str, float] = field(default_factory=dict)
     mode: str = "sim"  # or "HIL": hardware in the loop
 
     @property
@@ -200,6 +201,7 @@ def run_experiment(
             started = pause.call_async(SetBool.Request(data=False))
             graph.wait(started.done, 30.0, "the sim to start")
             wall_start = time.monotonic()
+            cpu_start = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
 
             def finished() -> bool:
                 last = truth.last()
@@ -210,7 +212,12 @@ def run_experiment(
 
             graph.wait(finished, wall_timeout or 60.0 + 2.0 * duration, f"{duration:g} s of sim time")
             wall_time = time.monotonic() - wall_start
-            cpu = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
+            cpu_end = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
+            cpu = {
+                name: end - began
+                for name, end in cpu_end.items()
+                if end is not None and (began := cpu_start.get(name)) is not None
+            }
         finally:
             probe.close()
     tolerance = _tolerance(controller_overrides)
@@ -222,7 +229,7 @@ def run_experiment(
         _poses(measured.snapshot(), origin),
         wall_time,
         tolerance,
-        {name: seconds for name, seconds in cpu.items() if seconds is not None},
+        cpu,
         "HIL" if wall_clock else "sim",
     )
 

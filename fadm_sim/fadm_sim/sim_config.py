@@ -18,6 +18,16 @@ from fadm_control.config import (
 )
 
 ACTUATOR_MODES = ("internal", "external")
+RUN_TIME_PARAMETERS = (
+    "real_time_factor",
+    "lockstep",
+    "lockstep_timeout",
+    "pose_latency",
+    "pose_drop_fraction",
+    "camera_enabled",
+)
+"""The parameters that may change while the sim runs (pacing, lockstep, camera faults); the
+others shape the world it built at start and need a restart."""
 
 
 @dataclass(frozen=True)
@@ -35,6 +45,8 @@ class SimConfig:
     command_delay: float  # s from a frame's publication until the command answering it acts
     pose_rate_hz: float
     pose_latency: float  # s
+    pose_drop_fraction: float  # share of the camera frames lost, in [0, 1]
+    camera_enabled: bool  # false: no camera frames at all (an outage)
     pose_noise_xy: float  # m, standard deviation per axis
     pose_noise_yaw: float  # rad, standard deviation
     mu_roll: float
@@ -66,6 +78,8 @@ class SimConfig:
             command_delay=number(params, "command_delay", minimum=0.0),
             pose_rate_hz=number(params, "pose_rate_hz", positive=True),
             pose_latency=number(params, "pose_latency", minimum=0.0),
+            pose_drop_fraction=number(params, "pose_drop_fraction", minimum=0.0, maximum=1.0),
+            camera_enabled=boolean(params, "camera_enabled"),
             pose_noise_xy=number(params, "pose_noise_xy", minimum=0.0),
             pose_noise_yaw=number(params, "pose_noise_yaw", minimum=0.0),
             mu_roll=number(params, "mu_roll", positive=True),

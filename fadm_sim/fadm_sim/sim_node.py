@@ -20,7 +20,21 @@ frame's answer must act until a command stamped with that frame's stamp (or late
 arrived, so the trajectory depends only on the seed, never on how fast the machine is; until
 then it steps on, in parallel with the controller. It starts the clock once a
 `cell_commands` publisher is there, re-sends an unanswered frame every 0.1 s, and after
-`lockstep_timeout` s of wall time goes on without the answer (counted in diagnostics).
+`lockstep_timeout` s of wall time goes on without the answer (counted in diagnostics). A frame
+the camera lost or did not take is never published, so never waited for.
+
+A command stamped after the sim's time answers none of its frames (it comes from another
+clock, such as that of a sim that ran before this one): it is rejected and counted.
+
+Parameters that change while it runs (`ros2 param set sim ...`, RUN_TIME_PARAMETERS): pacing
+(`real_time_factor`, paced from the moment of the change), `lockstep`, `lockstep_timeout`, and
+the camera's fault injection, all off in config/fadm.yaml:
+- `pose_drop_fraction`: the share of camera frames lost, in [0, 1], drawn from `seed` (the same
+  seed loses the same frames);
+- `pose_latency` (s): from exposure to publication, for every frame not yet published;
+- `camera_enabled`: false stops the pose stream, frames in flight included, until it is true
+  again (an outage).
+A change of any other parameter is refused with the reason (it needs a restart), as is a bad value.
 """
 
 from __future__ import annotations
@@ -42,13 +56,13 @@ from visualization_msgs.msg import MarkerArray
 
 from fadm_control.markers import MARKERS_PERIOD, sim_view
 from fadm_control.messages import (
+    CellCommands,
     Health,
-    JointCodec,
+    JointWireCodec,
     diagnostics,
     pose_from_msg,
     pose_to_msg,
     seconds_to_stamp,
-    stamp_to_seconds,
 )
 from fadm_control.node_runtime import (
     STREAM_PUBLISH_QOS,
@@ -58,21 +72,24 @@ from fadm_control.node_runtime import (
     now_seconds,
     run,
 )
-from fadm_sim.sim_config import SimConfig
+from fadm_sim.sim_config import RUN_TIME_PARAMETERS, SimConfig
 from fadm_sim.world import TIME_TOLERANCE, Simulation, Tick
 
 RESEND_PERIOD = 0.1  # s of wall time between re-sends of an unanswered lockstep frame
 DIAGNOSTICS_PERIOD = 1.0  # s of wall time
+# s of wall time: at most this long between spins of an unpaced sim that publishes no frames
+# (camera off, frames lost), so that commands, parameter changes and services are still served.
+IDLE_SPIN_PERIOD = 0.01
 
 
 class SimNode(Node):
     def __init__(self) -> None:
         super().__init__("sim")
         declare_parameters(self)
-        self.config = load_config(self, SimConfig.from_params, self._reconfigure)
+        self.config = load_config(self, SimConfig.from_params, self._reconfigure, RUN_TIME_PARAMETERS)
         self.world = Simulation(self.config)
         layout = self.config.shared.layout
-        self._codec = JointCodec(layout.count)
+        self._codec = JointWireCodec(layout.count)
         self._internal = self.config.actuators == "internal"
         self._counts: Counter[str] = Counter()
         self._answered = -np.inf
@@ -89,7 +106,10 @@ class SimNode(Node):
         if self._internal:
             self._clock_pub = self.create_publisher(Clock, "/clock", 10)
             self._states_pub = self.create_publisher(JointState, "cell_states", STREAM_PUBLISH_QOS)
-            self.create_subscription(JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS)
+            # Raw: a 10,000-cell command is read in place instead of as 20,000 Python strings.
+            self.create_subscription(
+                JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS, raw=True
+            )
         else:
             self.create_subscription(JointState, "cell_states", self._on_states, STREAM_SUBSCRIBE_QOS)
         self.create_subscription(PoseStamped, "~/set_object_pose", self._on_teleport, 10)
@@ -106,6 +126,11 @@ class SimNode(Node):
     def _lockstep(self) -> bool:
         return self.config.lockstep and self._internal
 
+    @property
+    def _pace(self) -> float:
+        """The real-time factor in force: external actuators live in wall time."""
+        return self.config.real_time_factor if self._internal else 1.0
+
     def _stamp(self, world_time: float) -> TimeMsg:
         return seconds_to_stamp(world_time + self._epoch)
 
@@ -116,8 +141,13 @@ class SimNode(Node):
             self._epoch = now_seconds(self) - self.world.time
 
     def _reconfigure(self, config: SimConfig) -> None:
-        # Only what can change without rebuilding the world: pacing and lockstep.
         self.config = config
+        self.world.reconfigure(config)
+        self.get_logger().info(
+            f"real-time factor {config.real_time_factor:g}, lockstep {self._lockstep}; camera "
+            f"{'on' if config.camera_enabled else 'OFF'}, latency {config.pose_latency:g} s, "
+            f"dropping {config.pose_drop_fraction:g} of frames"
+        )
 
     def _reject(self, what: str, reason: str) -> None:
         self._counts[f"rejected_{what}"] += 1
@@ -126,20 +156,27 @@ class SimNode(Node):
             throttle_duration_sec=1.0,
         )
 
-    def _on_commands(self, msg: JointState) -> None:
+    def _on_commands(self, data: bytes) -> None:
         try:
-            steer, _, _, wheel_rate, present = self._codec.unpack(msg)
+            stamp, steer, _, _, wheel_rate, present = self._codec.unpack_bytes(data)
         except ValueError as exc:
             self._reject("commands", str(exc))
             return
-        bad = present & ~(np.isfinite(steer) & np.isfinite(wheel_rate))
-        if np.any(bad):
-            self._reject(
-                "commands",
-                f"non-finite setpoints for cells {np.flatnonzero(bad).tolist()}, keeping their last",
+        try:
+            effective_at = self.world.command_effective_time(stamp)
+        except ValueError as exc:
+            self._reject("commands", str(exc))
+            return
+        command = CellCommands.made_safe(steer, wheel_rate, present, self.config.shared.limits.wheel_rate_max)
+        if command.non_finite.any():
+            self._reject("commands", f"{command.non_finite_reason()}, keeping their last")
+        if command.out_of_range.any():
+            self._counts["out_of_range_commands"] += 1
+            self.get_logger().warning(
+                f"{command.out_of_range_reason()} ({self._counts['out_of_range_commands']} so far)",
+                throttle_duration_sec=1.0,
             )
-        stamp = stamp_to_seconds(msg.header.stamp)
-        self.world.command(steer, wheel_rate, self.world.command_effective_time(stamp))
+        self.world.command(command.steer_angle, command.wheel_rate, effective_at)
         self._answered = max(self._answered, stamp)
 
     def _on_states(self, msg: JointState) -> None:
@@ -199,7 +236,8 @@ class SimNode(Node):
             self._pose_pub.publish(msg)
             frames.append((exposure, msg))
         self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
-        if self._internal:
+        # Nobody listening (the sim-in-the-loop graph): skip building what no one would read.
+        if self._internal and self._states_pub.get_subscription_count():
             a = self.world.actuators
             self._states_pub.publish(
                 self._codec.states(now, a.steer_angle, a.steer_rate, a.wheel_angle, a.wheel_rate)
@@ -247,10 +285,13 @@ class SimNode(Node):
             self._await_controller(executor, stop)
         wall_start = time.monotonic()
         sim_start = self.world.time
+        paced = self._pace
         self._follow_wall_clock()
         # Frames whose answer must be in before the sim passes its effective time: the sim
         # steps on while the controller thinks, for `command_delay` s of sim time.
         unanswered: deque[tuple[float, float, PoseStamped]] = deque()
+        publish_due = -np.inf  # s of sim time
+        idle_spin_due = -np.inf  # s of wall time
         while not stop.is_set():
             if self._paused:
                 self._hold_while_paused(executor, stop)
@@ -263,11 +304,17 @@ class SimNode(Node):
             tick = self.world.step()
             self._last_tick = tick
             self._watch_support(tick)
-            if tick.frames:
+            # With every frame, and at the camera's rate while none comes (camera off, frames
+            # lost): the clock must go on for the nodes on sim time.
+            if tick.frames or tick.time >= publish_due - TIME_TOLERANCE:
+                publish_due = tick.time + 1.0 / self.config.pose_rate_hz
                 for stamp, frame in self._publish_frame(tick):
                     if self._lockstep:
                         unanswered.append((self.world.command_effective_time(stamp), stamp, frame))
-            rate = self.config.real_time_factor if self._internal else 1.0
+            rate = self._pace
+            if rate != paced:
+                # real_time_factor changed while running: paced from here on.
+                wall_start, sim_start, paced = time.monotonic(), tick.time, rate
             if rate > 0.0:
                 # Spin until the step is due: spin_once returns after any one callback, and at
                 # a few hundred cell_states a second a single call would let the sim run ahead.
@@ -275,8 +322,13 @@ class SimNode(Node):
                 executor.spin_once(timeout_sec=max(0.0, due - time.monotonic()))
                 while time.monotonic() < due and not stop.is_set():
                     executor.spin_once(timeout_sec=due - time.monotonic())
-            elif tick.frames:
+            elif (tick.frames and not self._lockstep) or time.monotonic() >= idle_spin_due:
+                # In lockstep the wait for each answer spins already; a spin_once(0) more would
+                # cost a thread wake-up per frame (~90 us here) on the critical path. Without
+                # frames nothing spins, so commands, parameter changes and services are served
+                # at least every IDLE_SPIN_PERIOD.
                 executor.spin_once(timeout_sec=0.0)
+                idle_spin_due = time.monotonic() + IDLE_SPIN_PERIOD
             if time.monotonic() - self._last_diagnostics >= DIAGNOSTICS_PERIOD:
                 self._publish_diagnostics()
             if time.monotonic() - self._last_markers >= MARKERS_PERIOD:
@@ -326,6 +378,11 @@ class SimNode(Node):
             "supported": str(physics.supported),
             "pose": str(tuple(round(float(v), 5) for v in self.world.physics.pose)),
             "cells_timed_out": str(int(np.count_nonzero(tick.timed_out))),
+            "camera": "on" if self.config.camera_enabled else "off",
+            "pose_latency_s": f"{self.config.pose_latency:g}",
+            "pose_drop_fraction": f"{self.config.pose_drop_fraction:g}",
+            "camera_frames": str(self.world.camera.frames_exposed),
+            "camera_frames_lost": str(self.world.camera.frames_lost),
             **{name: str(count) for name, count in sorted(self._counts.items())},
         }
         if physics.supported:

@@ -44,7 +44,13 @@ class Simulation:
         )
         self.physics = ObjectPhysics(config.shared, config.mu_roll, config.mu_lateral, config.initial_pose)
         self.camera = Camera(
-            config.pose_rate_hz, config.pose_latency, config.pose_noise_xy, config.pose_noise_yaw, config.seed
+            config.pose_rate_hz,
+            config.pose_latency,
+            config.pose_noise_xy,
+            config.pose_noise_yaw,
+            config.seed,
+            drop_fraction=config.pose_drop_fraction,
+            enabled=config.camera_enabled,
         )
         self.time = 0.0
         self._steps = 0
@@ -70,9 +76,28 @@ class Simulation:
             return
         self._apply(steer_angle, wheel_rate)
 
+    def reconfigure(self, config: SimConfig) -> None:
+        """Take the new values of the parameters that may change while running (RUN_TIME_PARAMETERS);
+        the caller has made sure no other one changed."""
+        self.config = config
+        self.camera.latency = config.pose_latency
+        self.camera.drop_fraction = config.pose_drop_fraction
+        self.camera.enabled = config.camera_enabled
+
     def command_effective_time(self, pose_stamp: float) -> float:
         """When a command answering the camera frame exposed at `pose_stamp` (s) reaches the cells:
-        the frame's publication plus `command_delay`. 0 (no pose) means at once."""
+        the frame's publication (at the `pose_latency` now in force) plus `command_delay`.
+        0 (no pose) means at once.
+
+        Raises ValueError for a stamp after the sim's time: no frame of this sim has it (it comes
+        from another clock, such as a sim that ran before this one), and a command held back
+        until then would hold back every later one too.
+        """
+        if pose_stamp > self.time + TIME_TOLERANCE:
+            raise ValueError(
+                f"stamped {pose_stamp:.3f} s, after the sim's time {self.time:.3f} s: "
+                "it answers no frame of this sim"
+            )
         if pose_stamp <= 0.0:
             return -np.inf
         return pose_stamp + self.config.pose_latency + self.config.command_delay

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fadm_control.config import ControllerConfig, node_defaults
-from fadm_control.controller import Controller
+from fadm_control.controller import Controller, CycleMonitor
 from fadm_control.law import Gains, cell_velocities
 
 CONFIG = ControllerConfig.from_params(node_defaults("controller"))
@@ -114,3 +114,19 @@ def test_goal_reached_does_not_flap_on_noise() -> None:
     assert not c.update(0.0).goal_reached
     c.set_pose((1.5 * tol, 0.0, 0.0), stamp=0.0, now=0.0)
     assert not c.update(0.0).goal_reached, "re-entering needs the plain tolerance"
+
+
+def test_late_cycles_are_counted_and_the_last_one_said() -> None:
+    monitor = CycleMonitor(period=0.01)
+    for k in range(5):
+        monitor.record(0.002, 0.01 * k)
+    assert (monitor.cycles, monitor.late, monitor.last_late) == (5, 0, "none")
+    monitor.record(0.015, 0.05)  # took longer than a period
+    monitor.record(0.001, 0.08)  # came three periods after the last
+    monitor.record(0.001, 0.09)
+    assert (monitor.cycles, monitor.late) == (8, 2)
+    assert monitor.last_late == "cycle 7 at t = 0.080 s came 30.0 ms after the last"
+    assert monitor.longest == 0.015
+    monitor.restart(0.01)  # the clock went back: no gap to measure
+    monitor.record(0.001, 0.0)
+    assert monitor.late == 2

@@ -14,7 +14,9 @@ from fadm_control.joint_wire import JointStateWire
 from fadm_control.messages import JointCodec, JointWireCodec, seconds_to_stamp
 
 names_lists = st.lists(
-    st.text(st.characters(blacklist_characters="\x00"), max_size=12), min_size=0, max_size=12
+    st.text(st.characters(blacklist_categories=["Cs"], blacklist_characters="\x00"), max_size=12),
+    min_size=0,
+    max_size=12,
 )
 
 

@@ -116,3 +116,76 @@ def test_bad_observations_are_refused() -> None:
         camera.observe(2.0, np.array([0.0, np.nan, 0.0]))
     with pytest.raises(ValueError):
         camera.observe(math.nan, np.zeros(3))
+
+
+def test_lost_frames_are_seeded_and_leave_the_others_as_they_were() -> None:
+    clean = record(Camera(50.0, 0.02, 0.001, 0.01, seed=3), 20.0, 0.005)
+    lossy_camera = Camera(50.0, 0.02, 0.001, 0.01, seed=3, drop_fraction=0.1)
+    lossy = record(lossy_camera, 20.0, 0.005)
+    again = record(Camera(50.0, 0.02, 0.001, 0.01, seed=3, drop_fraction=0.1), 20.0, 0.005)
+    lossier = record(Camera(50.0, 0.02, 0.001, 0.01, seed=3, drop_fraction=0.3), 20.0, 0.005)
+    assert [s for _, s, _ in lossy] == [s for _, s, _ in again], "same seed, same frames lost"
+    kept = {stamp: pose for _, stamp, pose in clean}
+    for _, stamp, pose in lossy:
+        np.testing.assert_array_equal(pose, kept[stamp], err_msg="a kept frame is the one without losses")
+    n = len(clean)
+    # One more frame exposed than published by t = 20 s: it is in flight, or lost.
+    assert lossy_camera.frames_exposed == n + 1
+    assert lossy_camera.frames_lost - (n - len(lossy)) in (0, 1)
+    for frames, fraction in ((lossy, 0.1), (lossier, 0.3)):
+        # Binomial: within 4 standard deviations of the expected share.
+        assert abs((n - len(frames)) / n - fraction) < 4 * math.sqrt(fraction * (1 - fraction) / n)
+    assert {s for _, s, _ in lossier} <= {s for _, s, _ in lossy}, "a larger fraction loses those and more"
+
+
+def test_an_outage_delivers_nothing_then_the_frames_it_would_have() -> None:
+    camera = Camera(50.0, 0.02, 0.001, 0.01, seed=6)
+    clean = {stamp: pose for _, stamp, pose in record(Camera(50.0, 0.02, 0.001, 0.01, seed=6), 3.0, 0.005)}
+    frames = []
+    for step in range(601):
+        t = step * 0.005
+        camera.enabled = not 1.0 <= t < 2.0
+        frames += [(t, stamp, pose) for stamp, pose in camera.observe(t, trajectory(t))]
+    during = [f for f in frames if 1.0 <= f[0] < 2.0]
+    assert not during, "nothing comes while disabled"
+    # Frames in flight when it went off (exposed after 1.0 - latency) are lost with it.
+    before = [stamp for t, stamp, _ in frames if t < 1.0]
+    assert max(before) == pytest.approx(0.98 - 0.02, abs=1e-9)
+    after = [(stamp, pose) for t, stamp, pose in frames if t >= 2.0]
+    assert after[0][0] == pytest.approx(2.0, abs=1e-9), "the first frame exposed once it is back"
+    for stamp, pose in after:
+        np.testing.assert_array_equal(pose, clean[stamp])
+
+
+def test_a_latency_change_applies_to_the_frames_not_yet_published() -> None:
+    camera = Camera(50.0, 0.02, 0.0, 0.0, seed=0)
+    frames = []
+    for step in range(401):
+        t = step * 0.005
+        if step == 100:
+            camera.latency = 0.2
+        if step == 300:
+            camera.latency = 0.01
+        frames += [(t, stamp) for stamp, _ in camera.observe(t, trajectory(t))]
+    published = np.array([t for t, _ in frames])
+    stamps = np.array([stamp for _, stamp in frames])
+    np.testing.assert_allclose(np.diff(stamps), 0.02, atol=1e-9, err_msg="in exposure order, none lost")
+    first, second = published < 0.5, (published >= 0.5) & (published < 1.5 - 1e-9)
+    burst, third = np.isclose(published, 1.5, atol=1e-9), published > 1.5 + 1e-9
+    np.testing.assert_allclose(published[first] - stamps[first], 0.02, atol=1e-9)
+    np.testing.assert_allclose(published[second] - stamps[second], 0.2, atol=1e-9)
+    # At the change to 0.01 s the 0.2 s of frames in flight are overdue: out at once.
+    assert burst.sum() == 10 and np.all(published[burst] - stamps[burst] >= 0.01 - 1e-9)
+    np.testing.assert_allclose(published[third] - stamps[third], 0.01, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("knob", "value"),
+    [("latency", -0.1), ("latency", math.inf), ("drop_fraction", 1.5), ("drop_fraction", math.nan)],
+)
+def test_bad_fault_values_are_refused(knob: str, value: float) -> None:
+    camera = Camera(50.0, 0.02, 0.001, 0.01, seed=1)
+    with pytest.raises(ValueError, match=knob):
+        setattr(camera, knob, value)
+    with pytest.raises(ValueError, match="enabled"):
+        camera.enabled = 1  # type: ignore[assignment]
