@@ -39,6 +39,8 @@ sim:
     initial_steer: 0.0              # rad, every cell
     actuators: internal             # internal: cells modelled from cell_commands; external: from cell_states
     physics_rate_hz: 100.0          # integration steps per simulated second (exact SE(2) steps)
+    # Change while it runs (ros2 param set sim ...): real_time_factor, lockstep, lockstep_timeout
+    # and the camera's fault injection below; the others need a restart.
     lockstep: true                  # wait for the controller's answer to each pose (deterministic)
     lockstep_timeout: 2.0           # s of wall time to wait for that answer before going on
     real_time_factor: 0.0           # 0: as fast as possible; 1: paced to the wall clock
@@ -46,7 +48,10 @@ sim:
     command_timeout: 0.2            # s, wheels stop when no valid command came for this long
     command_delay: 0.01             # s from a camera frame's publication until the command answering it acts
     pose_rate_hz: 50.0              # camera frame rate
-    pose_latency: 0.02              # s, exposure to publication
+    pose_latency: 0.02              # s, exposure to publication (fault injection: raise it while running)
+    # Camera fault injection, off here:
+    pose_drop_fraction: 0.0         # share of frames lost, in [0, 1], drawn from seed (reproducible)
+    camera_enabled: true            # false: no frames at all until true again (an outage)
     pose_noise_xy: 0.0003           # m, standard deviation per axis
     pose_noise_yaw: 0.001           # rad, standard deviation
     mu_roll: 0.8                    # friction along a wheel's rolling direction
@@ -75,9 +80,11 @@ board_emulator:
     link: /tmp/fadm_bus             # symlink made to the emulator's pseudo-terminal
     # cells, board_ids (int arrays): the boards it emulates, as for serial_driver.
     period_s: 0.001                 # s between physics steps of the emulated boards
+    ground_truth_rate_hz: 100.0     # ground_truth/cell_states: the boards' true drives, per s; 0: off
     seed: 0                         # of the fault-injection RNG
     # Fault injection; these change at run time (ros2 param set):
     drop_fraction: 0.0              # of replies lost on the wire
     corrupt_fraction: 0.0           # of replies with 1 to 3 bits flipped
+    request_corrupt_fraction: 0.0   # of requests (driver to boards) with 1 to 3 bits flipped
     # silent_boards (int array): board ids cut off the bus.
     disconnect_for: 1.0             # s the port stays away after a board_emulator/disconnect call
