@@ -5,7 +5,8 @@ reply bytes out (`receive`), and simulated time (`advance`) moving their drives,
 the project's one actuator model, `fadm_sim.actuators.CellActuators`, vectorised over the
 bus's cells (board i owns cell index i). It implements the documented semantics: watchdog,
 latched e-stop and faults, range refusal, status bits, reply order. Fault injection for tests
-(dropped or corrupted replies, silent boards, brown-outs, hardware faults) uses a seeded RNG.
+(dropped or corrupted replies, corrupted requests, silent boards, brown-outs, hardware faults)
+uses a seeded RNG, and counts what it injected (`injected`).
 
 `EmulatedPort` wires a bus straight to a pyserial-like port object, for tests without a pty.
 No rclpy, no wall clock: time passes only through `advance`.
@@ -73,6 +74,15 @@ AMBIENT_C = 25.0
 FULL_LOAD_RISE_C = 40.0  # steady-state driver temperature rise at full load
 THERMAL_TAU_S = 120.0  # driver heat-sink time constant
 OVERTEMPERATURE_C = 85.0
+
+
+@dataclass
+class InjectedFaults:
+    """What the fault injection did to the wire since the bus was made. Counters only grow."""
+
+    replies_dropped: int = 0
+    replies_corrupted: int = 0
+    requests_corrupted: int = 0
 
 
 @dataclass
@@ -158,6 +168,10 @@ class EmulatedBus:
         """Fraction of replies lost on the wire (the board still acted on the request)."""
         self.corrupt_fraction = 0.0
         """Fraction of replies with 1 to 3 random bits flipped on the wire."""
+        self.request_corrupt_fraction = 0.0
+        """Fraction of request frames (master to boards) with 1 to 3 random bits flipped on the wire:
+        every listening board hears the same damaged frame, drops it and reports RX_CRC."""
+        self.injected = InjectedFaults()
         self.silent: set[int] = set()
         """Boards off the bus (a cut cable): they neither hear nor answer."""
 
@@ -185,13 +199,45 @@ class EmulatedBus:
     def receive(self, data: bytes) -> bytes:
         """Bytes heard on the bus (at the current bus time) -> the bytes the boards send back."""
         replies: list[bytes] = []
-        for event in self._decoder.feed_events(data, now=self.time):
+        for event in self._decoder.feed_events(self._heard(data), now=self.time):
             if isinstance(event, FrameError):
                 for board in self._listening():
                     board.rx_error = True
             else:
                 replies.extend(self._handle(event))
         return b"".join(self._transmit(reply) for reply in replies)
+
+    def _heard(self, data: bytes) -> bytes:
+        """`data` as it reaches the boards: each request frame maybe corrupted, decided once per frame.
+
+        A frame split across two calls is decided in the call that holds its first byte, and only
+        the bytes there are hit: the injected fraction stays per frame however the port chunks it
+        (but for a frame right after a torn one, which goes untouched).
+        """
+        if self.request_corrupt_fraction <= 0.0:
+            return data
+        heard = bytearray()
+        starts_frame = self._decoder.buffered == 0
+        start = 0
+        while start < len(data):
+            end = data.find(0, start)
+            end = len(data) if end < 0 else end + 1  # the piece keeps its delimiter
+            piece = data[start:end]
+            # A lone delimiter (the host's flush) is no frame to corrupt.
+            if starts_frame and piece != b"\x00" and self._rng.random() < self.request_corrupt_fraction:
+                piece = self._flip_bits(piece)
+                self.injected.requests_corrupted += 1
+            heard += piece
+            starts_frame = True
+            start = end
+        return bytes(heard)
+
+    def _flip_bits(self, wire: bytes) -> bytes:
+        """`wire` with 1 to 3 distinct random bits flipped."""
+        flipped = bytearray(wire)
+        for bit in self._rng.choice(len(wire) * 8, size=int(self._rng.integers(1, 4)), replace=False):
+            flipped[bit // 8] ^= 1 << (bit % 8)
+        return bytes(flipped)
 
     def _listening(self) -> list[BoardModel]:
         return [board for board in self.boards.values() if board.board_id not in self.silent]
@@ -309,12 +355,11 @@ class EmulatedBus:
     def _transmit(self, wire: bytes) -> bytes:
         """One reply as it reaches the master: maybe lost, maybe with flipped bits."""
         if self.drop_fraction > 0.0 and self._rng.random() < self.drop_fraction:
+            self.injected.replies_dropped += 1
             return b""
         if self.corrupt_fraction > 0.0 and self._rng.random() < self.corrupt_fraction:
-            corrupted = bytearray(wire)
-            for bit in self._rng.choice(len(wire) * 8, size=int(self._rng.integers(1, 4)), replace=False):
-                corrupted[bit // 8] ^= 1 << (bit % 8)
-            return bytes(corrupted)
+            self.injected.replies_corrupted += 1
+            return self._flip_bits(wire)
         return wire
 
     # ---------------------------------------------------------------- physics side

@@ -3,24 +3,30 @@
 It opens a pty, points the symlink `link` at it, and serves the boards `board_ids` (driving
 `cells`) on it as `fadm_drivers.board.EmulatedBus` does: PROTOCOL.md's board side, with the
 project's one actuator model under the shared `actuator.*` limits. Out: `/diagnostics` once a
-second, one status per board and one for the port. Fault injection, for tests and bench work:
-`drop_fraction`, `corrupt_fraction` and `silent_boards` (changeable while it runs with
-`ros2 param set`), and the service `~/disconnect` (std_srvs/Trigger), after which the port
-vanishes for `disconnect_for` s and comes back as a new device, as an unplugged USB adapter
-does. On SIGINT/SIGTERM it closes the pty and removes the link.
+second, one status per board and one for the port (with the counts of what the fault injection
+did), and `ground_truth/cell_states`: the boards' true drives, `ground_truth_rate_hz` times a
+second, stamped when sampled, whether or not a driver is there to read them (what the sim's
+`ground_truth/object_pose` is to the camera). Fault injection, for tests and bench work:
+`drop_fraction`, `corrupt_fraction`, `request_corrupt_fraction` and `silent_boards`
+(changeable while it runs with `ros2 param set`), and the service `~/disconnect`
+(std_srvs/Trigger), after which the port vanishes for `disconnect_for` s and comes back as a
+new device, as an unplugged USB adapter does. On SIGINT/SIGTERM it closes the pty and removes
+the link.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import dataclasses
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from fadm_control.config import ConfigError
-from fadm_control.messages import Health, diagnostics
-from fadm_control.node_runtime import load_config, parameter_values, run
+from fadm_control.messages import Health, JointCodec, diagnostics
+from fadm_control.node_runtime import STREAM_PUBLISH_QOS, load_config, run
 from fadm_drivers.board import BoardModel, EmulatedBus
 from fadm_drivers.driver_config import BOARD_MAP_ARRAYS, FAULT_KNOBS, EmulatorConfig
 from fadm_drivers.node_support import declare_node_parameters, flag_names
@@ -34,8 +40,7 @@ class BoardEmulatorNode(Node):
     def __init__(self) -> None:
         super().__init__("board_emulator")
         declare_node_parameters(self, "board_emulator", (*BOARD_MAP_ARRAYS, "silent_boards"))
-        self._initial = parameter_values(self)
-        config = load_config(self, self._build, self._apply_faults)
+        config = load_config(self, EmulatorConfig.from_params, self._apply_faults, FAULT_KNOBS)
         self._config = config
         self._bus = EmulatedBus(config.board_ids, config.shared.limits, seed=config.seed)
         self._emulator = PtyBoardEmulator(config.link, self._bus, config.period_s)
@@ -48,32 +53,34 @@ class BoardEmulatorNode(Node):
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(Trigger, "~/disconnect", self._on_disconnect)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        # Board i drives cell index i of the bus's actuators: cells[i] of the layout.
+        self._cells = np.asarray(config.cells, dtype=np.intp)
+        self._codec = JointCodec(config.shared.layout.count)
+        self._truth = self.create_publisher(JointState, "ground_truth/cell_states", STREAM_PUBLISH_QOS)
+        if config.ground_truth_rate_hz > 0.0:
+            self.create_timer(1.0 / config.ground_truth_rate_hz, self._publish_truth)
         self.get_logger().info(
             f"boards {list(config.board_ids)} (cells {list(config.cells)}) on {config.link} -> "
             f"{self._emulator.device}"
         )
-
-    def _build(self, params: dict[str, Any]) -> EmulatorConfig:
-        config = EmulatorConfig.from_params(params)
-        fixed = sorted(
-            name
-            for name in set(params) | set(self._initial)
-            if name not in FAULT_KNOBS and params.get(name) != self._initial.get(name)
-        )
-        if fixed:
-            raise ConfigError(f"only {', '.join(FAULT_KNOBS)} change while it runs; {fixed} need a restart")
-        return config
 
     def _apply_faults(self, config: EmulatorConfig) -> None:
         self._config = config
         with self._emulator.lock:
             self._bus.drop_fraction = config.drop_fraction
             self._bus.corrupt_fraction = config.corrupt_fraction
+            self._bus.request_corrupt_fraction = config.request_corrupt_fraction
             self._bus.silent = set(config.silent_boards)
-        if config.drop_fraction or config.corrupt_fraction or config.silent_boards:
+        if (
+            config.drop_fraction
+            or config.corrupt_fraction
+            or config.request_corrupt_fraction
+            or config.silent_boards
+        ):
             self.get_logger().warning(
                 f"fault injection: dropping {config.drop_fraction:g} and corrupting "
-                f"{config.corrupt_fraction:g} of replies, silent boards {list(config.silent_boards)}"
+                f"{config.corrupt_fraction:g} of replies, corrupting {config.request_corrupt_fraction:g} "
+                f"of requests, silent boards {list(config.silent_boards)}"
             )
 
     def _on_disconnect(self, _: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
@@ -87,6 +94,18 @@ class BoardEmulatorNode(Node):
         response.message = f"{self._config.link} gone for {seconds:g} s"
         self.get_logger().warning(response.message)
         return response
+
+    def _publish_truth(self) -> None:
+        drives = self._bus.actuators
+        with self._emulator.lock:
+            stamp = self.get_clock().now().to_msg()
+            sample = (
+                drives.steer_angle.copy(),
+                drives.steer_rate.copy(),
+                drives.wheel_angle.copy(),
+                drives.wheel_rate.copy(),
+            )
+        self._truth.publish(self._codec.states(stamp, *sample, cells=self._cells))
 
     def _board_health(self, board: BoardModel) -> Health:
         drives = self._bus.actuators
@@ -120,12 +139,15 @@ class BoardEmulatorNode(Node):
                 f"{name}: board {board.board_id}": self._board_health(board)
                 for board in self._bus.boards.values()
             }
+            injected = dataclasses.replace(self._bus.injected)
         config = self._config
         values = {
             "link": config.link,
             "device": str(self._emulator.device),
             "drop_fraction": f"{config.drop_fraction:g}",
             "corrupt_fraction": f"{config.corrupt_fraction:g}",
+            "request_corrupt_fraction": f"{config.request_corrupt_fraction:g}",
+            **{key: str(count) for key, count in dataclasses.asdict(injected).items()},
         }
         if self._emulator.error is not None:
             port = Health(DiagnosticStatus.ERROR, f"emulator stopped: {self._emulator.error!r}", values)

@@ -72,6 +72,8 @@ WRITE_TIMEOUT_S = 0.1
 """A write blocked longer than this (a wedged USB adapter) counts as a port failure."""
 ESTOP_REPEATS = 3
 """ESTOP is broadcast, so never acknowledged: it is sent this many times, then confirmed by a read."""
+REOPEN_INTERVAL_S = 0.5
+"""Default time between attempts to reopen a lost port."""
 REFUSALS = Status.INSTRUCTION | Status.RANGE | Status.DISABLED
 PORT_ERRORS = (OSError, termios.error)
 """What a vanished port raises: pyserial's SerialException is an OSError, but its
@@ -198,7 +200,7 @@ class BusMaster:
         command_timeout: float = 0.2,
         link_down_after: int = 3,
         link_up_after: int = 2,
-        reopen_interval: float = 0.5,
+        reopen_interval: float = REOPEN_INTERVAL_S,
         probe_interval: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -426,6 +428,9 @@ class BusMaster:
                 # Replies come in list order: the slots before this one are over.
                 pending = pending[pending.index(event.board_id) + 1 :]
                 got[event.board_id] = reply
+                # Every kind of reply carries the board's one report of a corrupted frame heard.
+                if reply.status & Status.RX_CRC:
+                    self.stats[event.board_id].downlink_errors += 1
                 deadline = self.clock() + self.reply_timeout
         for board_id in expect:
             if board_id not in got:
@@ -571,8 +576,6 @@ class BusMaster:
             stats.replies_ok += 1
             if instruction is Instruction.SYNC_WRITE and reply.status & REFUSALS:
                 stats.refusals += 1
-            if reply.status & Status.RX_CRC:
-                stats.downlink_errors += 1
             stats.faults_seen += bin(reply.flags & LATCHED & ~stats.flags).count("1")
             stats.flags = reply.flags
             stats.last_voltage = VOLTAGE.to_si(reply.voltage)

@@ -6,6 +6,11 @@ writes go to `EmulatedBus.receive`, the replies go back, and `EmulatedBus.advanc
 wall clock. `disconnect(seconds)` makes the port vanish (pty closed, link removed) and come
 back as a new device, as a USB adapter does when unplugged and plugged in again.
 
+The boards hear what the thread reads at the time it reads it. When the thread was not
+scheduled for a while (a loaded machine), the frames that queued up meanwhile are taken as
+having arrived evenly over that time: boards that were fed on time are not stopped by their
+watchdogs for the emulator's own delay.
+
 No rclpy: the board_emulator node wraps this class.
 """
 
@@ -121,10 +126,11 @@ class PtyBoardEmulator:
                 readable, _, _ = select.select(watched, [], [], self.period_s)
                 if self._wake_r in readable:
                     os.read(self._wake_r, READ_CHUNK)
-                now = time.monotonic()
                 with self.lock:
+                    # Read the clock once the bus is ours: the thread may have waited for the lock.
+                    now = time.monotonic()
                     if master is not None and master in readable:
-                        self._serve(master)
+                        last = self._serve(master, last, now)
                     if now > last:
                         self.bus.advance(now - last)
                         last = now
@@ -133,21 +139,37 @@ class PtyBoardEmulator:
             self.error = exc
             raise
 
-    def _serve(self, master: int) -> None:
-        """Bytes from the driver to the bus, and the bus's replies back."""
+    def _serve(self, master: int, last: float, now: float) -> float:
+        """Bytes from the driver to the bus, and the bus's replies back; the bus time reached (s).
+
+        The bus is advanced from `last` to `now` in as many steps as there are frames, each frame
+        heard at the end of its step: one step, the usual case, or the frames that waited while
+        this thread was not running, spread over that wait.
+        """
         try:
             data = os.read(master, READ_CHUNK)
         except (BlockingIOError, InterruptedError):
-            return
+            return last
         except OSError:
-            return  # EIO: no slave side open right now
-        replies = self.bus.receive(data)
+            return last  # EIO: no slave side open right now
+        frames = [frame + b"\x00" for frame in data.split(b"\x00")]
+        frames[-1] = frames[-1][:-1]  # what follows the last delimiter is a frame still arriving
+        frames = [frame for frame in frames if frame]
+        reached = last
+        replies = bytearray()
+        for i, frame in enumerate(frames, start=1):
+            heard = last + (now - last) * i / len(frames)
+            if heard > reached:
+                self.bus.advance(heard - reached)
+                reached = heard
+            replies += self.bus.receive(frame)
         while replies:
             try:
                 written = os.write(master, replies)
             except (BlockingIOError, OSError):
-                return  # nobody reads the port: the replies are lost, as on a real wire
+                break  # nobody reads the port: the replies are lost, as on a real wire
             replies = replies[written:]
+        return reached
 
     def _follow_link_requests(self, now: float) -> None:
         if self._disconnect_for is not None:

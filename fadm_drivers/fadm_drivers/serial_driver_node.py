@@ -42,7 +42,7 @@ from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
-from fadm_control.messages import Health, JointCodec, diagnostics
+from fadm_control.messages import CellCommands, Health, JointCodec, diagnostics
 from fadm_control.node_runtime import STREAM_PUBLISH_QOS, STREAM_SUBSCRIBE_QOS, load_config, run
 from fadm_drivers.bus_master import BoardStats, BoardVersionError, BusMaster, CycleReport, serial_port_opener
 from fadm_drivers.driver_config import BOARD_MAP_ARRAYS, DriverConfig
@@ -93,6 +93,7 @@ class SerialDriverNode(LifecycleNode):
         self._configure_failure: str | None = None
         self._retry_configure = True
         self._rejected = 0
+        self._out_of_range = 0
         self._cycles = _CycleStats()
         self._states_pub = self.create_publisher(JointState, "cell_states", STREAM_PUBLISH_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -236,17 +237,20 @@ class SerialDriverNode(LifecycleNode):
         except ValueError as exc:
             self._reject(str(exc))
             return
-        mine = present[bus.cells]
-        if not mine.any():
+        command = CellCommands.made_safe(
+            steer, wheel_rate, present, bus.config.shared.limits.wheel_rate_max, bus.cells
+        )
+        if not command.present.any():
             return  # commands for another driver's cells
-        steer, wheel_rate = steer[bus.cells], wheel_rate[bus.cells]
-        bad = mine & ~(np.isfinite(steer) & np.isfinite(wheel_rate))
-        if bad.any():
-            self._reject(
-                f"non-finite setpoints for cells {bus.cells[bad].tolist()}: their wheels stop, steering held"
+        if command.non_finite.any():
+            self._reject(f"{command.non_finite_reason()}: their wheels stop, steering held")
+        if command.out_of_range.any():
+            self._out_of_range += 1
+            self.get_logger().warning(
+                f"{command.out_of_range_reason()} ({self._out_of_range} so far)", throttle_duration_sec=1.0
             )
-        # The master turns every NaN/inf field into "stop, hold" and clamps the wheel rates.
-        bus.master.command(steer, wheel_rate)
+        # The master turns every NaN field into "stop, hold" (and clamps and wraps again).
+        bus.master.command(command.steer_angle, command.wheel_rate)
         self._wake.set()
 
     def _reject(self, reason: str) -> None:
@@ -365,6 +369,7 @@ class SerialDriverNode(LifecycleNode):
             "state": self._state_label(),
             "estop": str(self._estopped),
             "rejected_commands": str(self._rejected),
+            "out_of_range_commands": str(self._out_of_range),
             "cycle_rate_hz": f"{cycles.count / elapsed:.1f}" if elapsed > 0 else "0",
             "cycle_time_max_ms": f"{cycles.longest * 1e3:.2f}",
         }

@@ -289,6 +289,34 @@ def test_dropped_and_corrupted_replies_follow_the_seeded_rng() -> None:
     assert decoder.crc_errors + decoder.resyncs >= 1
 
 
+def test_corrupted_requests_follow_the_seeded_rng_and_go_unanswered() -> None:
+    def requests(seed: int) -> tuple[list[int], int]:
+        bus = EmulatedBus(IDS, LIMITS, seed=seed)
+        bus.request_corrupt_fraction = 0.1
+        answered = [len(ask(bus, SyncRead(IDS), seq=k % 256)) for k in range(300)]
+        return answered, bus.injected.requests_corrupted
+
+    answered, corrupted = requests(7)
+    assert (answered, corrupted) == requests(7)
+    assert 0.05 < corrupted / len(answered) < 0.15
+    # Every board drops a corrupted request; a flipped delimiter also costs the frame after it.
+    assert set(answered) == {0, len(IDS)}
+    assert corrupted <= answered.count(0) <= 2 * corrupted
+
+    bus = EmulatedBus(IDS, LIMITS, seed=7)
+    bus.request_corrupt_fraction = 0.1
+    bus.receive(encode_request(SyncRead(IDS), 1) * 200)
+    assert 5 < bus.injected.requests_corrupted < 40  # decided per frame, not per write
+
+    bus = EmulatedBus(IDS, LIMITS)
+    bus.request_corrupt_fraction = 1.0
+    assert bus.receive(encode_request(SyncRead(IDS), 1)) == b""
+    assert bus.injected.requests_corrupted == 1
+    assert bus.receive(b"\x00") == b"" and bus.injected.requests_corrupted == 1  # a flush is no frame
+    bus.request_corrupt_fraction = 0.0
+    assert all(Status.RX_CRC in read(bus, b).status for b in IDS)
+
+
 def test_a_silent_board_neither_hears_nor_answers(bus: EmulatedBus) -> None:
     bus.silent.add(2)
     commands = tuple(Command(b, 0, RATE.to_raw(5.0)) for b in IDS)

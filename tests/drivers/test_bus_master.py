@@ -178,6 +178,28 @@ def test_corrupted_and_dropped_replies_are_counted_and_retried() -> None:
     assert all(s.link_up for s in stats)
 
 
+def test_corrupted_requests_are_retried_and_every_board_s_report_of_them_counted() -> None:
+    rig = Rig(EmulatedBus(IDS, LIMITS, seed=5))
+    rig.master.identify()
+    rig.bus.request_corrupt_fraction = 0.05
+    reports = rig.run(2.0, 0.0, 2.0)
+    corrupted = rig.bus.injected.requests_corrupted
+    assert corrupted > 5
+    for board_id, stats in rig.master.stats.items():
+        # One report per corrupted frame heard, unless two came before the board's next reply.
+        assert 0.8 * corrupted <= stats.downlink_errors <= corrupted, board_id
+        assert stats.link_up
+    assert sum(len(r.missing) for r in reports) < 0.02 * 9 * len(reports)  # the retries got through
+    assert all(board.watchdog_trips == 0 for board in rig.bus.boards.values())
+
+    # The report comes in whatever the board answers next, a PING's Identity too.
+    rig.bus.request_corrupt_fraction = 0.0
+    before = rig.master.stats[3].downlink_errors
+    rig.bus.receive(b"\x05\x01\x03\x01\x01\x00")  # a frame that fails its CRC
+    rig.master.identify()
+    assert rig.master.stats[3].downlink_errors == before + 1
+
+
 def test_a_board_of_another_protocol_version_is_refused_clearly() -> None:
     rig = Rig(EmulatedBus(IDS, LIMITS, versions={4: 2}))
     with pytest.raises(BoardVersionError, match="board 4 speaks protocol version 2, this driver speaks 1"):

@@ -23,6 +23,7 @@ from fadm_drivers.board import EmulatedBus
 from fadm_drivers.bus_master import BoardVersionError, BusMaster, CycleReport, serial_port_opener
 from fadm_drivers.protocol import (
     IDENTITY_FRAME_BYTES,
+    WATCHDOG_MS_DEFAULT,
     FrameDecoder,
     Identity,
     Ping,
@@ -210,3 +211,22 @@ def test_a_board_of_another_version_is_refused_over_the_pty(
         master.identify()
     reports = cycle_for(master, 0.2, 0.0, 1.0)
     assert all(r.missing == (3,) for r in reports)
+
+
+def test_boards_fed_on_time_are_not_stopped_by_the_emulator_being_starved(
+    emulate: Callable[[EmulatedBus], PtyBoardEmulator], masters: Callable[..., BusMaster]
+) -> None:
+    bus = EmulatedBus(IDS, LIMITS)
+    emulator = emulate(bus)
+    master = masters()
+    master.identify()
+    cycle_for(master, 0.1, 0.0, 2.0)
+    # The emulator's thread kept off the bus for twice the watchdog time, as a loaded machine may
+    # keep it off the CPU, while the master goes on commanding (its replies time out meanwhile).
+    with emulator.lock:
+        cycle_for(master, 2 * WATCHDOG_MS_DEFAULT / 1000, 0.0, 2.0)
+    reports = cycle_for(master, 0.1, 0.0, 2.0)
+    with emulator.lock:
+        trips = [board.watchdog_trips for board in bus.boards.values()]
+    assert trips == [0] * len(IDS), "the queued commands count as heard when they were sent"
+    assert reports[-1].missing == ()
