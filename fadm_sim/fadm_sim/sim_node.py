@@ -240,7 +240,7 @@ class SimNode(Node):
         if self._internal and self._states_pub.get_subscription_count():
             a = self.world.actuators
             self._states_pub.publish(
-                self._codec.states(now, a.steer_angle, a.steer_rate, a.wheel_angle, a.wheel_rate)
+                self._codec.states_bytes(now, a.steer_angle, a.steer_rate, a.wheel_angle, a.wheel_rate)
             )
         return frames
 

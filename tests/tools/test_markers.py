@@ -114,7 +114,7 @@ def test_cell_markers_follow_steer_and_speed() -> None:
 
 def test_a_large_table_shows_every_kth_cell() -> None:
     large = SharedConfig.from_params(
-        {**node_defaults("sim"), "grid.rows": 40, "grid.cols": 40, "grid.spacing": 0.05}
+        {**node_defaults("sim"), "grid.rows": 40, "grid.cols": 40, "grid.spacing": 0.05, "wheel_radius": 0.02}
     )
     count = large.layout.count
     k = math.ceil(count / CELL_MARKERS_MAX)
