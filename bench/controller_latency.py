@@ -9,12 +9,17 @@ from above.
 
 Cases:
 
+* `rclpy echo (floor)`: bench/echo_node.py in the controller's place, answering each pose with
+  a fixed command and nothing else: what any rclpy node costs here, side by side in the run;
 * `latency`: one pose at a time (the next one once the answer is in, at most `--rate` Hz),
   9 cells and 100x100 = 10^4 cells: median, p99, max;
 * `sustained`: poses at 1 kHz on a fixed schedule for `--seconds` s, as a 1 kHz motion-capture
   system would send them, with the controller's `rate_hz` at 1000: a cycle is late when its
   command arrives more than one period (1 ms) after the pose was sent, missed when it never
-  arrives. The late ones are listed.
+  arrives. The late ones are listed, and the controller's own count (its /diagnostics).
+
+Both with config/fastdds.xml (a shared-memory segment large enough for 10^4 cells) unless
+`--default-transport`.
 
     python bench/controller_latency.py [--seconds 60] [--poses 2000] [--json PATH]
 """
@@ -46,6 +51,7 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from fadm_control.graph import Graph, NodeSpec, isolated_environment, release_domain  # noqa: E402
+from fadm_control.joint_wire import header_stamp_ns  # noqa: E402
 from fadm_control.messages import pose_to_msg, seconds_to_stamp  # noqa: E402
 from fadm_control.node_runtime import (  # noqa: E402
     GOAL_QOS,
@@ -73,14 +79,16 @@ class Client:
         self.health: dict[str, str] = {}  # the controller's last /diagnostics values
         self.poses = self.node.create_publisher(PoseStamped, "object_pose", STREAM_PUBLISH_QOS)
         self.goals = self.node.create_publisher(PoseStamped, "goal_pose", GOAL_QOS)
-        self.node.create_subscription(JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS)
+        # Raw: the stamp is all this side needs, and a 10,000-cell command read in full would cost
+        # this side 2 ms per message.
+        self.node.create_subscription(
+            JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS, raw=True
+        )
         self.node.create_subscription(PoseStamped, "controller/goal", self._on_goal, LATCHED_QOS)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
 
-    def _on_commands(self, msg: JointState) -> None:
-        received = time.monotonic()
-        stamp = msg.header.stamp
-        self.answered.setdefault(stamp.sec * 1_000_000_000 + stamp.nanosec, received)
+    def _on_commands(self, data: bytes) -> None:
+        self.answered.setdefault(header_stamp_ns(data), time.monotonic())
 
     def _on_goal(self, _: PoseStamped) -> None:
         self.goal_seen = True
@@ -109,8 +117,8 @@ class Client:
         rclpy.shutdown(context=self.context)
 
 
-def start_controller(graph: Graph, client: Client, overrides: dict[str, Any]) -> None:
-    graph.start(NodeSpec("fadm_control", "controller", overrides))
+def start_controller(graph: Graph, client: Client, spec: NodeSpec) -> None:
+    graph.start(spec)
     goal = pose_to_msg(GOAL, seconds_to_stamp(0.0))
     deadline = time.monotonic() + 60.0
     while not client.goal_seen:
@@ -187,13 +195,23 @@ def sustained(client: Client, seconds: float, rate_hz: float) -> dict[str, Any]:
     }
 
 
-def run_case(cells: int, overrides: dict[str, Any], measure: Any) -> dict[str, Any]:
+class EchoSpec(NodeSpec):
+    """bench/echo_node.py in the controller's place."""
+
+    def command(self) -> list[str]:
+        return [sys.executable, str(ROOT / "bench" / "echo_node.py")]
+
+
+def run_case(cells: int, overrides: dict[str, Any], measure: Any, echo: bool = False) -> dict[str, Any]:
     env = isolated_environment()
     domain = int(env["ROS_DOMAIN_ID"])
     client = Client(domain)
+    spec = (
+        EchoSpec("fadm_control", "controller") if echo else NodeSpec("fadm_control", "controller", overrides)
+    )
     try:
         with Graph(env) as graph:
-            start_controller(graph, client, overrides)
+            start_controller(graph, client, spec)
             cpu_before = graph.nodes["controller"].cpu_seconds() or 0.0
             wall_before = time.monotonic()
             result = measure(client)
@@ -202,45 +220,47 @@ def run_case(cells: int, overrides: dict[str, Any], measure: Any) -> dict[str, A
     finally:
         client.close()
         release_domain(domain)
-    return {"cells": cells, **result}
+    return {"cells": cells, "node": "rclpy echo (floor)" if echo else "controller", **result}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--poses", type=int, default=2000, help="poses per latency case (9 cells)")
     parser.add_argument("--seconds", type=float, default=60.0, help="length of the 1 kHz run")
+    parser.add_argument("--default-transport", action="store_true", help="without config/fastdds.xml")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     grid = {"grid.rows": 100, "grid.cols": 100}
     rows: list[dict[str, Any]] = []
+    if not args.default_transport:
+        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds.xml")
     latency_cases = [
-        (9, {}, args.poses, 100.0),
-        (10_000, grid, max(args.poses // 10, 10), 20.0),
+        (9, {}, args.poses, 100.0, True),
+        (9, {}, args.poses, 100.0, False),
+        (10_000, grid, max(args.poses // 10, 10), 20.0, False),
     ]
-    for cells, overrides, poses, rate in latency_cases:
-        result = run_case(cells, overrides, lambda c, p=poses, r=rate: ping_pong(c, p, r))
+    for cells, overrides, poses, rate, echo in latency_cases:
+        result = run_case(cells, overrides, lambda c, p=poses, r=rate: ping_pong(c, p, r), echo)
         rows.append({"case": "latency", **result})
-    rows.append(
-        {
-            "case": "sustained",
-            **run_case(9, {"rate_hz": 1000.0}, lambda c: sustained(c, args.seconds, 1000.0)),
-        }
-    )
+    for echo in (True, False):
+        result = run_case(9, {"rate_hz": 1000.0}, lambda c: sustained(c, args.seconds, 1000.0), echo)
+        rows.append({"case": "sustained", **result})
     machine = f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}"
     print(
         "controller latency, pose sent -> command received, across processes; "
         f"{machine}, Python {sys.version.split()[0]}"
     )
-    print("| case | cells | poses | median us | p99 us | max us | missed | late | controller CPU |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| case | node | cells | poses | median us | p99 us | max us | missed | late | node CPU |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         poses = row.get("poses", row.get("cycles"))
         late = row.get("late", "-")
         print(
-            f"| {row['case']} | {row['cells']} | {poses} | {row['median_us']:.0f} | {row['p99_us']:.0f} | "
-            f"{row['max_us']:.0f} | {row['missed']} | {late} | {100 * row['controller_cpu_share']:.0f}% |"
+            f"| {row['case']} | {row['node']} | {row['cells']} | {poses} | {row['median_us']:.0f} | "
+            f"{row['p99_us']:.0f} | {row['max_us']:.0f} | {row['missed']} | {late} | "
+            f"{100 * row['controller_cpu_share']:.0f}% |"
         )
-    nine = rows[0]
+    nine = rows[1]
     print(
         f"\n9 cells: median {nine['median_us']:.0f} us (target < {TARGETS_US['median']:.0f}), "
         f"p99 {nine['p99_us']:.0f} us (target < {TARGETS_US['p99']:.0f})"

@@ -106,3 +106,10 @@ class JointStateWire:
             arrays.append(np.frombuffer(data, dtype="<f8", count=self._count, offset=4 + data_at))
         sec, nanosec = struct.unpack_from("<iI", data, 4)
         return sec * 1_000_000_000 + nanosec, arrays[0], arrays[1]
+
+
+def header_stamp_ns(data: bytes) -> int:
+    """The header stamp (ns) of any serialized message that starts with a std_msgs/Header:
+    PoseStamped, JointState, ... (read without decoding the rest)."""
+    sec, nanosec = struct.unpack_from("<iI", data, len(ENCAPSULATION))
+    return sec * 1_000_000_000 + nanosec
