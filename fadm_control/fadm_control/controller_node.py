@@ -222,7 +222,9 @@ class ControllerNode(Node):
         )
 
     def _publish_markers(self) -> None:
-        if self._last is not None:
+        # Building the view takes about a millisecond: never while no RViz looks (at 1 kHz,
+        # those milliseconds made most of the late cycles).
+        if self._last is not None and self._markers.get_subscription_count():
             commands, shared = self._last.commands, self._controller.config.shared
             self._markers.publish(
                 controller_view(

@@ -337,6 +337,8 @@ class SimNode(Node):
     def _publish_markers(self, tick: Tick) -> None:
         """The RViz view, wall-throttled; the cells only when the sim models them."""
         self._last_markers = time.monotonic()
+        if not self._markers.get_subscription_count():
+            return  # nobody looks: building the view would only cost time
         a = self.world.actuators
         wheels = (
             (a.rolling_direction(), a.rim_speed(self.config.shared.wheel_radius)) if self._internal else None
