@@ -51,7 +51,6 @@ from rclpy.node import Node  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
 from fadm_control.graph import Graph, NodeSpec, isolated_environment, release_domain  # noqa: E402
-from fadm_control.joint_wire import header_stamp_ns  # noqa: E402
 from fadm_control.messages import pose_to_msg, seconds_to_stamp  # noqa: E402
 from fadm_control.node_runtime import (  # noqa: E402
     GOAL_QOS,
@@ -59,6 +58,7 @@ from fadm_control.node_runtime import (  # noqa: E402
     STREAM_PUBLISH_QOS,
     STREAM_SUBSCRIBE_QOS,
 )
+from fadm_control.wire import header_stamp_ns  # noqa: E402
 
 TARGETS_US = {"median": 300.0, "p99": 1000.0}  # at 9 cells
 LATE_SHARE_TARGET = 0.001  # of the sustained cycles

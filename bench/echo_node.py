@@ -24,7 +24,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.signals import SignalHandlerOptions  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from fadm_control.messages import JointWireCodec  # noqa: E402
+from fadm_control.messages import JointCodec  # noqa: E402
 from fadm_control.node_runtime import LATCHED_QOS, STREAM_PUBLISH_QOS, STREAM_SUBSCRIBE_QOS  # noqa: E402
 
 CELLS = 9
@@ -36,7 +36,7 @@ def main() -> int:
     signal.signal(signal.SIGINT, lambda *_: running.clear())
     signal.signal(signal.SIGTERM, lambda *_: running.clear())
     node = Node("controller")
-    codec = JointWireCodec(CELLS)
+    codec = JointCodec(CELLS)
     zeros = np.zeros(CELLS)
     commands = node.create_publisher(JointState, "cell_commands", STREAM_PUBLISH_QOS)
 

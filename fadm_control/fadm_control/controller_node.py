@@ -39,10 +39,12 @@ from fadm_control.controller import Controller, CycleMonitor, Decision
 from fadm_control.markers import MARKERS_PERIOD, controller_view
 from fadm_control.messages import (
     Health,
-    JointWireCodec,
+    JointCodec,
     diagnostics,
+    pose_from_bytes,
     pose_from_msg,
     pose_to_msg,
+    stamp_from_bytes,
     stamp_to_seconds,
 )
 from fadm_control.node_runtime import (
@@ -63,7 +65,7 @@ class ControllerNode(Node):
         declare_parameters(self)
         config = load_config(self, ControllerConfig.from_params, self._reconfigure)
         self._controller = Controller(config)
-        self._codec = JointWireCodec(config.shared.layout.count)
+        self._codec = JointCodec(config.shared.layout.count)
         self._rejected: Counter[str] = Counter()
         self._last_rejection: dict[str, str] = {}
         self._pose_stamp: TimeMsg | None = None
@@ -73,7 +75,8 @@ class ControllerNode(Node):
         self._goal_reached = self.create_publisher(Bool, "~/goal_reached", LATCHED_QOS)
         self._active_goal = self.create_publisher(PoseStamped, "~/goal", LATCHED_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(PoseStamped, "object_pose", self._on_pose, STREAM_SUBSCRIBE_QOS)
+        # Raw: a pose read from its bytes instead of five Python objects, on the critical path.
+        self.create_subscription(PoseStamped, "object_pose", self._on_pose, STREAM_SUBSCRIBE_QOS, raw=True)
         self.create_subscription(PoseStamped, "goal_pose", self._on_goal, GOAL_QOS)
         self._timer = self.create_timer(1.0 / config.rate_hz, self._on_timer)
         self._cycles = CycleMonitor(1.0 / config.rate_hz)
@@ -110,20 +113,21 @@ class ControllerNode(Node):
         else:
             self.get_logger().warning(message)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, data: bytes) -> None:
         begin = time.perf_counter()
         now = now_seconds(self)
+        stamp = stamp_from_bytes(data)
         fault: str | None
         try:
-            pose = pose_from_msg(msg)
+            pose = pose_from_bytes(data)
         except ValueError as exc:
             fault = str(exc)
             self._controller.refuse_pose(fault)
         else:
-            fault = self._controller.set_pose(pose, stamp_to_seconds(msg.header.stamp), now)
+            fault = self._controller.set_pose(pose, stamp_to_seconds(stamp), now)
         if fault is not None:
             self._reject("pose", fault)
-        self._pose_stamp = msg.header.stamp
+        self._pose_stamp = stamp
         self._last_pose_answer = now
         self._publish(begin)
 

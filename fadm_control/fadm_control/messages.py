@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from fadm_control.joint_wire import JointStateWire
 from fadm_control.se2 import quaternion_from_yaw, wrap_angle, yaw_from_quaternion
+from fadm_control.wire import JointStateWire, PoseStampedWire, decode_pose_stamped, header_stamp_ns
 
 FRAME = "table"
 FloatArray = NDArray[np.float64]
@@ -40,15 +40,40 @@ def seconds_to_stamp(seconds: float) -> TimeMsg:
 def pose_from_msg(msg: PoseStamped) -> tuple[float, float, float]:
     """(x, y, yaw) of a PoseStamped; raises ValueError for a frame other than `table` (or empty)
     or a quaternion that is zero or not finite."""
-    if msg.header.frame_id not in ("", FRAME):
-        raise ValueError(f"frame {msg.header.frame_id!r} is not {FRAME!r} (no tf lookup is done)")
-    q = msg.pose.orientation
+    p, q = msg.pose.position, msg.pose.orientation
+    return _planar_pose(msg.header.frame_id, p.x, p.y, q.x, q.y, q.z, q.w)
+
+
+def pose_from_bytes(data: bytes) -> tuple[float, float, float]:
+    """(x, y, yaw) of a serialized PoseStamped, with `pose_from_msg`'s checks."""
+    _, frame_id, (x, y, _, qx, qy, qz, qw) = decode_pose_stamped(data)
+    return _planar_pose(frame_id, x, y, qx, qy, qz, qw)
+
+
+def stamp_from_bytes(data: bytes) -> TimeMsg:
+    """The header stamp of a serialized stamped message; zero when there is none to read."""
+    if len(data) < 12:
+        return TimeMsg()
+    sec, nanosec = divmod(header_stamp_ns(data), 1_000_000_000)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def _planar_pose(
+    frame_id: str, x: float, y: float, qx: float, qy: float, qz: float, qw: float
+) -> tuple[float, float, float]:
+    if frame_id not in ("", FRAME):
+        raise ValueError(f"frame {frame_id!r} is not {FRAME!r} (no tf lookup is done)")
     # hypot and the division: a scaled quaternion with huge components must not overflow.
-    norm = math.hypot(q.x, q.y, q.z, q.w)
+    norm = math.hypot(qx, qy, qz, qw)
     if not math.isfinite(norm) or norm < 1e-6:
-        raise ValueError(f"orientation quaternion ({q.x}, {q.y}, {q.z}, {q.w}) is not a rotation")
-    p = msg.pose.position
-    return p.x, p.y, yaw_from_quaternion(q.x / norm, q.y / norm, q.z / norm, q.w / norm)
+        raise ValueError(f"orientation quaternion ({qx}, {qy}, {qz}, {qw}) is not a rotation")
+    return x, y, yaw_from_quaternion(qx / norm, qy / norm, qz / norm, qw / norm)
+
+
+def pose_bytes(wire: PoseStampedWire, pose: tuple[float, float, float] | FloatArray, stamp: TimeMsg) -> bytes:
+    """`pose_to_msg` serialized, through `wire` (made for frame `table`)."""
+    _, _, qz, qw = quaternion_from_yaw(float(pose[2]))
+    return wire.encode(stamp.sec, stamp.nanosec, float(pose[0]), float(pose[1]), qz, qw)
 
 
 def pose_to_msg(pose: tuple[float, float, float] | FloatArray, stamp: TimeMsg) -> PoseStamped:
@@ -143,13 +168,20 @@ class CellCommands:
 
 
 class JointCodec:
-    """Packs and unpacks `cell_commands` and `cell_states` for a fixed set of cells."""
+    """Packs and unpacks `cell_commands` and `cell_states` for a fixed set of cells.
+
+    As messages, or serialized (the `_bytes` methods: what a publisher sends as it is and a
+    subscription created with `raw=True` receives; at 10^4 cells 30 times cheaper than rclpy's
+    conversion of every name, see `wire`; other messages, partial or reordered or from
+    other tools, are decoded the general way).
+    """
 
     def __init__(self, count: int) -> None:
         self.count = count
         self.names = [f"cell_{k}_{joint}" for k in range(count) for joint in ("steer", "wheel")]
         self._index = {name: i for i, name in enumerate(self.names)}
         self._nan = np.full(count, np.nan)
+        self._wire = JointStateWire(self.names)
 
     def commands(self, stamp: TimeMsg, steer_angle: FloatArray, wheel_rate: FloatArray) -> JointState:
         """`cell_commands`: steer position (rad) and wheel velocity (rad/s) set, the rest NaN."""
@@ -223,17 +255,6 @@ class JointCodec:
             velocity[1::2],
             present[0::2] | present[1::2],
         )
-
-
-class JointWireCodec(JointCodec):
-    """`JointCodec` for serialized messages (bytes): what a publisher sends as it is and a
-    subscription created with `raw=True` receives. At 10^4 cells this is 30 times cheaper than
-    rclpy's conversion of every name (see `joint_wire`); other messages (partial, reordered,
-    from other tools) are decoded the general way."""
-
-    def __init__(self, count: int) -> None:
-        super().__init__(count)
-        self._wire = JointStateWire(self.names)
 
     def commands_bytes(self, stamp: TimeMsg, steer_angle: FloatArray, wheel_rate: FloatArray) -> bytes:
         """`commands`, serialized."""

@@ -56,10 +56,12 @@ from visualization_msgs.msg import MarkerArray
 
 from fadm_control.markers import MARKERS_PERIOD, sim_view
 from fadm_control.messages import (
+    FRAME,
     CellCommands,
     Health,
-    JointWireCodec,
+    JointCodec,
     diagnostics,
+    pose_bytes,
     pose_from_msg,
     pose_to_msg,
     seconds_to_stamp,
@@ -72,6 +74,7 @@ from fadm_control.node_runtime import (
     now_seconds,
     run,
 )
+from fadm_control.wire import PoseStampedWire, encode_clock
 from fadm_sim.sim_config import RUN_TIME_PARAMETERS, SimConfig
 from fadm_sim.world import TIME_TOLERANCE, Simulation, Tick
 
@@ -89,7 +92,8 @@ class SimNode(Node):
         self.config = load_config(self, SimConfig.from_params, self._reconfigure, RUN_TIME_PARAMETERS)
         self.world = Simulation(self.config)
         layout = self.config.shared.layout
-        self._codec = JointWireCodec(layout.count)
+        self._codec = JointCodec(layout.count)
+        self._pose_wire = PoseStampedWire(FRAME)
         self._internal = self.config.actuators == "internal"
         self._counts: Counter[str] = Counter()
         self._answered = -np.inf
@@ -225,17 +229,18 @@ class SimNode(Node):
             self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
             executor.spin_once(timeout_sec=RESEND_PERIOD)
 
-    def _publish_frame(self, tick: Tick) -> list[tuple[float, PoseStamped]]:
+    def _publish_frame(self, tick: Tick) -> list[tuple[float, bytes]]:
         """Publish clock, camera frames, ground truth and cell states; the frames (stamp, message)."""
         now = self._stamp(tick.time)
         if self._internal:
-            self._clock_pub.publish(Clock(clock=now))
+            self._clock_pub.publish(encode_clock(now.sec, now.nanosec))
         frames = []
+        # Serialized here: rclpy's conversion of each message was a tenth of the frame's cost.
         for exposure, pose in tick.frames:
-            msg = pose_to_msg(pose, self._stamp(exposure))
-            self._pose_pub.publish(msg)
-            frames.append((exposure, msg))
-        self._truth_pub.publish(pose_to_msg(self.world.physics.pose, now))
+            frame = pose_bytes(self._pose_wire, pose, self._stamp(exposure))
+            self._pose_pub.publish(frame)
+            frames.append((exposure, frame))
+        self._truth_pub.publish(pose_bytes(self._pose_wire, self.world.physics.pose, now))
         # Nobody listening (the sim-in-the-loop graph): skip building what no one would read.
         if self._internal and self._states_pub.get_subscription_count():
             a = self.world.actuators
@@ -244,9 +249,7 @@ class SimNode(Node):
             )
         return frames
 
-    def _await_answer(
-        self, executor: Executor, stamp: float, frame: PoseStamped, stop: threading.Event
-    ) -> None:
+    def _await_answer(self, executor: Executor, stamp: float, frame: bytes, stop: threading.Event) -> None:
         """Spin until a command answering the frame exposed at `stamp` (s) has come; resend it meanwhile."""
         if self.count_publishers("cell_commands") == 0:
             return
@@ -289,7 +292,7 @@ class SimNode(Node):
         self._follow_wall_clock()
         # Frames whose answer must be in before the sim passes its effective time: the sim
         # steps on while the controller thinks, for `command_delay` s of sim time.
-        unanswered: deque[tuple[float, float, PoseStamped]] = deque()
+        unanswered: deque[tuple[float, float, bytes]] = deque()
         publish_due = -np.inf  # s of sim time
         idle_spin_due = -np.inf  # s of wall time
         while not stop.is_set():

@@ -5,13 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from fadm_control.joint_wire import JointStateWire
-from fadm_control.messages import JointCodec, JointWireCodec, seconds_to_stamp
+from fadm_control.messages import JointCodec, pose_from_bytes, pose_to_msg, seconds_to_stamp, stamp_from_bytes
+from fadm_control.wire import JointStateWire, PoseStampedWire, decode_pose_stamped, encode_clock
 
 names_lists = st.lists(
     st.text(st.characters(blacklist_categories=["Cs"], blacklist_characters="\x00"), max_size=12),
@@ -105,7 +107,7 @@ def test_arrays_of_the_wrong_length_and_nul_in_names_are_refused() -> None:
 
 
 def test_the_codec_unpacks_its_own_bytes_and_any_other_joint_state() -> None:
-    codec = JointWireCodec(3)
+    codec = JointCodec(3)
     steer, wheel = np.array([0.1, -0.2, 3.0]), np.array([1.5, -2.0, 0.0])
     stamp, got_steer, _, _, got_wheel, present = codec.unpack_bytes(
         codec.commands_bytes(seconds_to_stamp(4.5), steer, wheel)
@@ -122,3 +124,48 @@ def test_the_codec_unpacks_its_own_bytes_and_any_other_joint_state() -> None:
     ) == codec.states(seconds_to_stamp(1.0), steer, wheel, steer, wheel)
     with pytest.raises(ValueError, match="unknown joint name"):
         codec.unpack_bytes(serialize_message(message(["cell_9_wheel"], 0, 0, [], [0.0])))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    frame_id=st.text(st.characters(blacklist_categories=["Cs"], blacklist_characters="\x00"), max_size=12),
+    sec=st.integers(-(2**31), 2**31 - 1),
+    nanosec=st.integers(0, 999_999_999),
+    x=st.floats(allow_nan=False),
+    y=st.floats(allow_nan=False),
+    yaw=st.floats(-4.0, 4.0),
+)
+def test_a_pose_is_the_message_rclpy_serializes_and_reads_back(
+    frame_id: str, sec: int, nanosec: int, x: float, y: float, yaw: float
+) -> None:
+    msg = pose_to_msg((x, y, yaw), Time(sec=sec, nanosec=nanosec))
+    msg.header.frame_id = frame_id
+    q = msg.pose.orientation
+    encoded = PoseStampedWire(frame_id).encode(sec, nanosec, x, y, q.z, q.w)
+    assert len(encoded) == len(serialize_message(msg))
+    assert deserialize_message(encoded, PoseStamped) == msg
+    for data in (encoded, serialize_message(msg)):
+        stamp, frame, values = decode_pose_stamped(data)
+        assert (stamp, frame) == (sec * 1_000_000_000 + nanosec, frame_id)
+        assert values == (x, y, 0.0, 0.0, 0.0, q.z, q.w)
+
+
+def test_poses_from_bytes_get_the_checks_of_poses_from_messages() -> None:
+    good = pose_to_msg((0.1, -0.2, 0.5), seconds_to_stamp(3.5))
+    assert pose_from_bytes(serialize_message(good)) == pytest.approx((0.1, -0.2, 0.5))
+    assert stamp_from_bytes(serialize_message(good)) == seconds_to_stamp(3.5)
+    good.header.frame_id = "map"
+    with pytest.raises(ValueError, match="frame 'map' is not 'table'"):
+        pose_from_bytes(serialize_message(good))
+    zero = pose_to_msg((0.0, 0.0, 0.0), seconds_to_stamp(1.0))
+    zero.pose.orientation.w = 0.0
+    with pytest.raises(ValueError, match="is not a rotation"):
+        pose_from_bytes(serialize_message(zero))
+    for torn in (b"", b"\x00\x01\x00\x00\x01", serialize_message(zero)[:30]):
+        with pytest.raises(ValueError, match="not a serialized PoseStamped"):
+            pose_from_bytes(torn)
+    assert stamp_from_bytes(b"\x00\x01") == Time()
+
+
+def test_a_clock_is_the_message_rclpy_serializes() -> None:
+    assert deserialize_message(encode_clock(7, 125), Clock) == Clock(clock=Time(sec=7, nanosec=125))

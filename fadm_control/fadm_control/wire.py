@@ -1,19 +1,21 @@
-"""sensor_msgs/JointState on the wire (CDR, little endian), for a fixed list of joint names.
+"""ROS messages on the wire (CDR, little endian) where rclpy's conversion is the cost:
+sensor_msgs/JointState for a fixed list of joint names, geometry_msgs/PoseStamped, rosgraph_msgs/Clock.
 
 A 10,000-cell `cell_commands` carries 20,000 names: rclpy converts every one of them on each
 publish (3.5 ms here) and creates them again as Python strings on each receipt (1.7 ms), while
 the names never change. Here they are encoded once; a message is then the cached bytes with the
 stamp and the arrays spliced in, and a received one is recognised by comparing its name block
-with the cached one, its arrays read in place. rclpy publishes such bytes as they are
+with the cached one, its arrays read in place. A pose costs rclpy five Python objects each way,
+which matters on the control loop's critical path. rclpy publishes such bytes as they are
 (`Publisher.publish(bytes)`) and hands them over undecoded to a subscription made with
-`raw=True`; they are the same bytes `rclpy.serialization.serialize_message` gives (tested).
+`raw=True`; they are the messages `rclpy.serialization` gives and reads (tested).
 
 CDR (OMG XCDR1, as Fast DDS and rmw use for ROS 2 messages): a 4-byte encapsulation header
 (0x00 0x01 for little endian, two option bytes), then the fields in order, each aligned to its
 own size counted from the end of that header; a string is a uint32 length including its NUL,
 the characters and the NUL; a sequence a uint32 count and its elements.
 JointState: header (stamp: int32 sec, uint32 nanosec; frame_id: string), name (string[]),
-position, velocity, effort (float64[]).
+position, velocity, effort (float64[]). PoseStamped: header, then seven float64.
 """
 
 from __future__ import annotations
@@ -113,3 +115,48 @@ def header_stamp_ns(data: bytes) -> int:
     PoseStamped, JointState, ... (read without decoding the rest)."""
     sec, nanosec = struct.unpack_from("<iI", data, len(ENCAPSULATION))
     return sec * 1_000_000_000 + nanosec
+
+
+class PoseStampedWire:
+    """geometry_msgs/PoseStamped on the wire: header, position (x, y, z), orientation (x, y, z, w).
+
+    rclpy builds five Python objects to read one pose and converts five to send one; a camera
+    stream at 1 kHz, or a sim publishing two poses per frame, pays that on the critical path.
+    """
+
+    def __init__(self, frame_id: str) -> None:
+        if "\x00" in frame_id:
+            raise ValueError("CDR strings end at their first NUL: frame_id must not contain one")
+        encoded = frame_id.encode()
+        head = 8 + 4 + len(encoded) + 1  # stamp, then the string, counted after the encapsulation
+        self._body = struct.Struct(f"<4siII{len(encoded) + 1}s{_pad(head, 8)}x7d")
+        self._frame = encoded + b"\x00"
+
+    def encode(self, sec: int, nanosec: int, x: float, y: float, qz: float, qw: float) -> bytes:
+        """A planar pose (z, qx, qy zero): stamp (s, ns), position (m), the quaternion's z and w."""
+        return self._body.pack(
+            ENCAPSULATION, sec, nanosec, len(self._frame), self._frame, x, y, 0.0, 0.0, 0.0, qz, qw
+        )
+
+
+def decode_pose_stamped(data: bytes) -> tuple[int, str, tuple[float, ...]]:
+    """(stamp in ns, frame_id, (x, y, z, qx, qy, qz, qw)) of any serialized PoseStamped;
+    ValueError when the bytes are not one."""
+    if data[:4] != ENCAPSULATION:
+        raise ValueError("not a serialized PoseStamped: not little-endian CDR")
+    try:
+        sec, nanosec, length = struct.unpack_from("<iII", data, 4)
+        start = 4 + 12
+        if length == 0 or data[start + length - 1] != 0:
+            raise IndexError("frame_id is not a CDR string")
+        frame_id = data[start : start + length - 1].decode()
+        head = 12 + length
+        values = struct.unpack_from("<7d", data, 4 + head + _pad(head, 8))
+    except (struct.error, IndexError, UnicodeDecodeError) as exc:
+        raise ValueError(f"not a serialized PoseStamped: {exc}") from exc
+    return sec * 1_000_000_000 + nanosec, frame_id, values
+
+
+def encode_clock(sec: int, nanosec: int) -> bytes:
+    """rosgraph_msgs/Clock, serialized."""
+    return ENCAPSULATION + struct.pack("<iI", sec, nanosec)
