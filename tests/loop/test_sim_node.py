@@ -72,7 +72,9 @@ def test_publishes_its_interface(rosgraph: RosGraph) -> None:
 
 
 def test_bad_commands_are_counted_and_the_last_valid_one_kept(rosgraph: RosGraph) -> None:
-    bench = SimBench(rosgraph, **FREE_RUNNING)
+    # A long command_timeout: what is kept must not depend on how fast this machine delivers
+    # the messages (the timeout has its own test).
+    bench = SimBench(rosgraph, **FREE_RUNNING, command_timeout=5.0)
     rosgraph.wait_for_subscribers(bench.commands)
     good_rate = 2.0
     deadline = time.monotonic() + 1.0
