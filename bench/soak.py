@@ -37,7 +37,6 @@ import itertools
 import json
 import math
 import statistics
-import struct
 import sys
 import threading
 import time
@@ -60,6 +59,7 @@ from fadm_control.law import pose_error
 from fadm_control.probe import Probe
 from fadm_control.tools import ToolError
 from fadm_control.tools.goals import DEFAULT_TIMEOUT, Goal, GoalSender
+from fadm_control.wire import header_stamp_ns
 from fadm_sim.contact import ContactModel
 from fadm_sim.experiment import RECORD_QOS, Pose
 from fadm_sim.sim_config import SimConfig
@@ -74,8 +74,6 @@ PROGRESS_PERIOD = 30.0  # s of wall time between progress lines
 END_TIMEOUT = 10.0
 STOP_TIMEOUT = 5.0  # s of wall time each node gets to end after SIGINT
 PATH_POINTS = 50  # poses checked along each leg of the tour
-CDR_HEADER = 4  # bytes of CDR encapsulation before a message's first field
-STAMP = struct.Struct("<iI")  # builtin_interfaces/Time: int32 sec, uint32 nanosec, little endian
 
 # (name, x m, y m, yaw rad): the centre stays within 0.15 m of the table's centre, so that for
 # any yaw the centre cell and the two or three cells nearest the object's centre carry it
@@ -148,12 +146,6 @@ def session_processes(session: int) -> list[str]:
     return found
 
 
-def stamp_ns(raw: bytes) -> int:
-    """The header stamp (ns) of a serialized message whose first field is a std_msgs/Header."""
-    seconds, nanoseconds = STAMP.unpack_from(raw, CDR_HEADER)
-    return seconds * 1_000_000_000 + nanoseconds
-
-
 class CycleRecorder:
     """What the probe hears of the control cycle: frame and command stamps, the nodes' diagnostics.
 
@@ -177,7 +169,7 @@ class CycleRecorder:
         self._node = node
 
     def _on_frame(self, raw: bytes) -> None:
-        stamp = stamp_ns(raw)
+        stamp = header_stamp_ns(raw)
         with self.lock:
             if stamp in self.frames:
                 self.resent[stamp] += 1
@@ -185,7 +177,7 @@ class CycleRecorder:
             self.latest_frame = max(self.latest_frame, stamp)
 
     def _on_command(self, raw: bytes) -> None:
-        stamp = stamp_ns(raw)
+        stamp = header_stamp_ns(raw)
         with self.lock:
             self.answered.add(stamp)
             self.latest_answer = max(self.latest_answer, stamp)
