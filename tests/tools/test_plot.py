@@ -14,6 +14,7 @@ import pytest
 from rosbags.rosbag2 import Reader
 
 from fadm_control.config import SharedConfig, node_defaults
+from fadm_control.tools.goals import ACCEPT_TIMEOUT, RESEND_PERIOD
 from fadm_sim.experiment import Result, write_trajectory
 from fadm_sim.plots import recording
 from tools.cli import Fadm
@@ -41,8 +42,10 @@ def test_bag_of_a_goal_becomes_figures(sim_graph: Fadm, tmp_path: Path) -> None:
     with Reader(bag) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
     # The goal in force is latched by the controller: recorded whenever the recorder found it. The
-    # operator's goal_pose is recorded only if the recorder found `fadm goal` before it ended.
-    assert counts["/controller/goal"] == 1 and counts.get("/goal_pose", 0) <= 1
+    # operator's goal_pose is recorded only if the recorder found `fadm goal` before it ended;
+    # `fadm goal` resends it every RESEND_PERIOD until the controller shows it (slow discovery).
+    most_sends = int(ACCEPT_TIMEOUT / RESEND_PERIOD) + 1
+    assert counts["/controller/goal"] == 1 and counts.get("/goal_pose", 0) <= most_sends
     for topic in (
         "/object_pose",
         "/cell_commands",
