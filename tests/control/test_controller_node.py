@@ -49,11 +49,14 @@ class Bench:
             rosgraph.wait(lambda: len(self.commands) > 0, 20, "a first command")
             return
         rosgraph.wait_for_subscribers(self.clock_pub)
-        # Under sim time the command timer runs on /clock; tick until it has fired.
-        start = seconds_to_stamp(sim_time_start)
+        # Under sim time the command timer runs on /clock; tick it on, 1 ms at a time, until a
+        # command comes. A clock that stood still would fire the timer once, on its jump to
+        # `sim_time_start`, maybe before the probe's subscription has matched the publisher.
+        self.sim_now = sim_time_start
 
         def ticked() -> bool:
-            self.clock_pub.publish(Clock(clock=start))
+            self.sim_now = round(self.sim_now + 0.001, 6)
+            self.clock_pub.publish(Clock(clock=seconds_to_stamp(self.sim_now)))
             return len(self.commands) > 0
 
         rosgraph.wait(ticked, 20, "a first command on sim time")
@@ -220,15 +223,16 @@ def test_parameter_changes_are_validated(rosgraph: RosGraph) -> None:
 
 def test_runs_on_sim_time(rosgraph: RosGraph) -> None:
     bench = Bench(rosgraph, sim_time_start=100.0, use_sim_time=True)
+    now = bench.sim_now
     bench.send_goal((0.0, 0.0, 0.0))
     time.sleep(0.3)
-    bench.send_pose((0.0, 0.0, 0.0005), 100.0)
+    bench.send_pose((0.0, 0.0, 0.0005), now)
     rosgraph.wait(lambda: bool(bench.reached.last() and bench.reached.last().data), 10, "goal reached")
-    # Stamped at sim time 100 s, this pose is ~57 years old by the wall clock: fresh only on sim time.
-    bench.send_pose((0.2, 0.0, 0.0), 100.0)
+    # Stamped at sim time ~100 s, this pose is ~57 years old by the wall clock: fresh only on sim time.
+    bench.send_pose((0.2, 0.0, 0.0), now)
     moving = bench.commands_after(lambda m: bool(np.any(CODEC.unpack(m)[3] != 0.0)))
-    assert moving.header.stamp == seconds_to_stamp(100.0)
-    bench.clock_pub.publish(Clock(clock=seconds_to_stamp(100.0 + CONFIG.pose_timeout + 0.1)))
+    assert moving.header.stamp == seconds_to_stamp(now)
+    bench.clock_pub.publish(Clock(clock=seconds_to_stamp(now + CONFIG.pose_timeout + 0.1)))
     rosgraph.wait(
         lambda: bool(np.all(CODEC.unpack(bench.commands.last())[3] == 0.0)),
         10,
