@@ -178,8 +178,9 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     still arrives fresh (0.2 s old), so the controller never stops: it tracks 0.2 s late, which
     its gains (0.6 1/s) tolerate. For 1 s in between, the latency is 50 ms beyond pose_timeout:
     every pose arrives stale, is refused and counted, and the wheels stop; back at 200 ms the
-    object converges. The sim runs as fast as it can, but for that second: paced to the wall
-    clock, the probe's record of it is complete (at full speed it may miss a message)."""
+    object converges. The sim runs as fast as it can, but for that second and the frames it held
+    back: paced to the wall clock, the probe's record of them is complete (at full speed it may
+    miss a message)."""
     loop = ClosedLoop(rosgraph, START, GOAL)
     loop.wait_sim_time(1.5)
     ok, reason = loop.set_sim_parameters(pose_latency=0.2)
@@ -191,9 +192,12 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     assert ok, reason
     over_at = loop.sim_time()
     loop.wait_sim_time(over_at + 1.0)
-    ok, reason = loop.set_sim_parameters(pose_latency=0.2, real_time_factor=0.0)
+    ok, reason = loop.set_sim_parameters(pose_latency=0.2)
     assert ok, reason
     back_at = loop.sim_time()
+    loop.wait_sim_time(back_at + 2 * over)
+    ok, reason = loop.set_sim_parameters(real_time_factor=0.0)
+    assert ok, reason
     arrived, final = loop.wait_converged()
 
     # The latency each pose really had: the /clock time at its receipt minus its stamp.
@@ -212,10 +216,11 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     status = loop.status("controller") or {}
     refused = int(status["rejected_poses"])
     # Refused: every pose that came `over` s late, and at most those older than pose_timeout on
-    # arrival (counted from the probe's clock, which may be a tick off the controller's; the
-    # lockstep's re-sends arrive twice).
+    # arrival (the lockstep's re-sends arrive twice). The frames held back at `over` come out at
+    # once when the latency drops back, some exactly pose_timeout old: the probe and the
+    # controller may round that age either way, hence the half step.
     late = int(np.count_nonzero(latency[:, 1] > over - STEP / 2))
-    stale = int(np.count_nonzero(latency[:, 1] > CONTROLLER.pose_timeout))
+    stale = int(np.count_nonzero(latency[:, 1] > CONTROLLER.pose_timeout - STEP / 2))
     resent = len(latency) - np.unique(latency[:, 0]).size
     assert late > 0.5 * SIM.pose_rate_hz, "half a second of frames at least"
     assert late <= refused <= stale + resent
