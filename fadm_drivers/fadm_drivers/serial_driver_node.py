@@ -12,12 +12,14 @@ standard `~/change_state` service drives it otherwise:
 - cleanup / shutdown: wheels commanded to stop, port closed.
 
 Parameters are validated at start and on every change; a change takes effect at the next
-configure. The bus runs in a thread of its own (`fadm_drivers.bus_master.BusMaster`): a cycle
-at least every 1 / `cycle_rate_hz` s and one as soon as a command arrives. `cell_states` holds
-the cells whose board answered in that cycle. Commands are made safe before they leave: NaN or
-inf fields mean "wheel stopped, steering held", wheel rates are clamped to
-`actuator.wheel_rate_max`, and a command older than `command_timeout` stops the wheels.
-A silent board is reported and the others go on; a vanished port is reopened.
+configure. The bus runs in a process of its own (`fadm_drivers.bus_process`), so that no stall
+of this one (rclpy, DDS) holds it up: a cycle at least every 1 / `cycle_rate_hz` s and one as
+soon as a command arrives. `cell_states` holds the cells whose board answered in that cycle.
+Commands are made safe before they leave: NaN or inf fields mean "wheel stopped, steering
+held", wheel rates are clamped to `actuator.wheel_rate_max`, and a command older than
+`command_timeout` stops the wheels.
+A silent board is reported and the others go on; a vanished port is reopened. Should this node
+die, the bus process stops every wheel and exits; should both die, the boards' watchdogs do.
 
 Services: `~/estop` (std_srvs/SetBool): true latches the e-stop on every board (and in the
 driver: commands are ignored until it is cleared); false clears it.
@@ -29,7 +31,6 @@ Several instances may each serve some cells (`cells`, `board_ids`), renamed with
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from numpy.typing import NDArray
+from rclpy.duration import Duration
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.timer import Timer
 from sensor_msgs.msg import JointState
@@ -44,7 +46,8 @@ from std_srvs.srv import SetBool
 
 from fadm_control.messages import CellCommands, Health, JointCodec, diagnostics
 from fadm_control.node_runtime import STREAM_PUBLISH_QOS, STREAM_SUBSCRIBE_QOS, load_config, run
-from fadm_drivers.bus_master import BoardStats, BoardVersionError, BusMaster, CycleReport, serial_port_opener
+from fadm_drivers.bus_master import BoardStats, BoardVersionError
+from fadm_drivers.bus_process import BusFailure, BusProcess, BusReport
 from fadm_drivers.driver_config import BOARD_MAP_ARRAYS, DriverConfig
 from fadm_drivers.node_support import declare_node_parameters, flag_names
 from fadm_drivers.protocol import HARDWARE_FAULTS, LATCHED, Flags
@@ -66,13 +69,18 @@ class _CycleStats:
 
 @dataclass
 class _Bus:
-    """What one configure set up: the master, the cells it serves, its thread."""
+    """What one configure set up: the bus process, the cells it serves, what it last reported."""
 
     config: DriverConfig
-    master: BusMaster
+    process: BusProcess
     cells: NDArray[np.intp]
     codec: JointCodec
-    thread: threading.Thread | None = None
+    stats: dict[int, BoardStats]  # every board's, from the latest report
+    port_open: bool = True
+    stale_replies: int = 0
+    dropped_reports: int = 0
+    closing: bool = False
+    reader: threading.Thread | None = None  # takes the reports
 
 
 class SerialDriverNode(LifecycleNode):
@@ -80,12 +88,7 @@ class SerialDriverNode(LifecycleNode):
         super().__init__("serial_driver")
         declare_node_parameters(self, "serial_driver", BOARD_MAP_ARRAYS)
         self._config = load_config(self, DriverConfig.from_params, self._reconfigure)
-        # The bus master is not thread-safe (but for `command`): the bus thread, the e-stop
-        # service and the transitions take turns with it under this lock.
-        self._lock = threading.Lock()
         self._bus: _Bus | None = None
-        self._stopping = threading.Event()
-        self._wake = threading.Event()
         self._active = False
         self._finalized = False
         self._estopped = False
@@ -128,19 +131,9 @@ class SerialDriverNode(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         config = self._config
-        master = BusMaster(
-            serial_port_opener(config.port, config.baudrate),
-            config.board_ids,
-            config.shared.limits,
-            reply_timeout=config.reply_timeout,
-            retries=config.retries,
-            watchdog_ms=config.watchdog_ms,
-            command_timeout=config.command_timeout,
-        )
         try:
-            found = master.identify()
+            process = BusProcess(config)
         except (BoardVersionError, OSError) as exc:
-            master.close()
             # A missing port may appear (an adapter plugged in); a board of another version will not change.
             self._retry_configure = not isinstance(exc, BoardVersionError)
             failure = f"{config.port}: {exc}"
@@ -155,16 +148,16 @@ class SerialDriverNode(LifecycleNode):
             return FAILURE
         self._configure_failure = None
         cells = np.asarray(config.cells, dtype=np.intp)
-        bus = _Bus(config, master, cells, JointCodec(config.shared.layout.count))
-        missing = [b for b in config.board_ids if b not in found]
+        bus = _Bus(config, process, cells, JointCodec(config.shared.layout.count), process.stats)
+        missing = [b for b in config.board_ids if b not in process.found]
         self.get_logger().info(
-            f"{config.port}: boards {sorted(found)} identified for cells {list(config.cells)}"
+            f"{config.port}: boards {sorted(process.found)} identified for cells {list(config.cells)}"
             + (f"; boards {missing} do not answer (still probed)" if missing else "")
+            + f"; bus process {process.pid}"
         )
         self._bus, self._bus_failure = bus, None
-        self._stopping.clear()
-        bus.thread = threading.Thread(target=self._run_bus, args=(bus,), name="bus", daemon=True)
-        bus.thread.start()
+        bus.reader = threading.Thread(target=self._read_reports, args=(bus,), name="bus reports", daemon=True)
+        bus.reader.start()
         return SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -203,30 +196,22 @@ class SerialDriverNode(LifecycleNode):
         super().destroy_node()
 
     def _release(self) -> None:
-        """Stop the bus thread, leave every wheel commanded to stop, close the port."""
+        """Leave every wheel commanded to stop, close the port, end the bus process."""
         bus = self._bus
         if bus is None:
             return
-        self._stopping.set()
-        self._wake.set()
-        if bus.thread is not None:
-            bus.thread.join(timeout=5.0)
-        with self._lock:
-            count = len(bus.config.board_ids)
-            bus.master.command(np.full(count, math.nan), np.zeros(count))
-            bus.master.cycle()
-            bus.master.close()
+        bus.closing = True
+        bus.process.close()
+        if bus.reader is not None:
+            bus.reader.join(timeout=5.0)
         self._bus = None
         self.get_logger().info(f"{bus.config.port} closed")
 
     # ---------------------------------------------------------------- commands
 
     def _stop_wheels(self) -> None:
-        bus = self._bus
-        if bus is not None:
-            count = len(bus.config.board_ids)
-            bus.master.command(np.full(count, math.nan), np.zeros(count))
-            self._wake.set()
+        if self._bus is not None:
+            self._bus.process.stop_wheels()
 
     def _on_commands(self, msg: JointState) -> None:
         bus = self._bus
@@ -250,8 +235,7 @@ class SerialDriverNode(LifecycleNode):
                 f"{command.out_of_range_reason()} ({self._out_of_range} so far)", throttle_duration_sec=1.0
             )
         # The master turns every NaN field into "stop, hold" (and clamps and wraps again).
-        bus.master.command(command.steer_angle, command.wheel_rate)
-        self._wake.set()
+        bus.process.command(command.steer_angle, command.wheel_rate)
 
     def _reject(self, reason: str) -> None:
         self._rejected += 1
@@ -264,27 +248,33 @@ class SerialDriverNode(LifecycleNode):
         if bus is None:
             response.success, response.message = False, "not configured: no port open"
             return response
-        master = bus.master
         if request.data:
             self._estopped = True
-            self._stop_wheels()
-            with self._lock:
-                response.success = master.estop()
-            latched = [b for b, s in master.stats.items() if Flags.ESTOP in s.flags]
-            unconfirmed = [b for b in master.board_ids if b not in latched]
+            try:
+                response.success, bus.stats = bus.process.estop()
+            except OSError as exc:
+                response.success, response.message = False, f"bus process: {exc}"
+                self.get_logger().error(f"E-STOP not sent: {response.message}")
+                return response
+            latched = [b for b, s in bus.stats.items() if Flags.ESTOP in s.flags]
+            unconfirmed = [b for b in bus.config.board_ids if b not in latched]
             response.message = f"e-stop latched on boards {latched}" + (
                 f"; not confirmed by boards {unconfirmed}" if unconfirmed else ""
             )
             self.get_logger().error(f"E-STOP: {response.message}")
             return response
-        with self._lock:
-            master.clear()
+        try:
+            _, bus.stats = bus.process.clear()
+        except OSError as exc:
+            response.success, response.message = False, f"bus process: {exc}"
+            self.get_logger().error(f"e-stop not cleared: {response.message}")
+            return response
         # A board that does not answer cannot confirm; the ones that do decide.
-        still = [b for b, s in master.stats.items() if s.link_up and s.flags & LATCHED]
+        still = [b for b, s in bus.stats.items() if s.link_up and s.flags & LATCHED]
         if still:
             response.success = False
             response.message = "still latched on boards " + ", ".join(
-                f"{b} ({flag_names(master.stats[b].flags)})" for b in still
+                f"{b} ({flag_names(bus.stats[b].flags)})" for b in still
             )
             self.get_logger().error(f"e-stop not cleared: {response.message}")
             return response
@@ -294,46 +284,45 @@ class SerialDriverNode(LifecycleNode):
         self.get_logger().warning(response.message)
         return response
 
-    # ---------------------------------------------------------------- the bus thread
+    # ---------------------------------------------------------------- the bus reports
 
-    def _run_bus(self, bus: _Bus) -> None:
-        period = 1.0 / bus.config.cycle_rate_hz
-        due = time.monotonic()
-        port_open = True
-        try:
-            while not self._stopping.is_set():
-                self._wake.wait(max(0.0, due - time.monotonic()))
-                self._wake.clear()
-                if self._stopping.is_set():
-                    break
-                due = time.monotonic() + period
-                with self._lock:
-                    links = {b: s.link_up for b, s in bus.master.stats.items()}
-                    report = bus.master.cycle()
-                stats = self._cycles
-                stats.count += 1
-                stats.longest = max(stats.longest, report.duration)
-                self._publish_states(bus, report)
-                if report.port_open != port_open:
-                    port_open = report.port_open
-                    if port_open:
-                        self.get_logger().info(f"{bus.config.port} reopened")
-                    else:
-                        self.get_logger().error(f"{bus.config.port} lost: reopening it")
-                self._log_links(bus, links)
-        except Exception as exc:  # a bug, not a bus fault (the master absorbs those): fail safe
-            self._bus_failure = repr(exc)
-            self.get_logger().fatal(f"bus thread failed, the boards' watchdogs will stop them: {exc!r}")
-            raise
+    def _read_reports(self, bus: _Bus) -> None:
+        for report in bus.process.reports():
+            if isinstance(report, BusFailure):
+                self._bus_failure = report.reason
+                self.get_logger().fatal(
+                    f"bus process failed, the boards' watchdogs will stop them: {report.reason}"
+                )
+                return
+            before = bus.stats
+            bus.stats, bus.stale_replies = report.stats, report.stale_replies
+            bus.dropped_reports += report.dropped_reports
+            stats = self._cycles
+            stats.count += 1
+            stats.longest = max(stats.longest, report.cycle.duration)
+            self._publish_states(bus, report)
+            if report.cycle.port_open != bus.port_open:
+                bus.port_open = report.cycle.port_open
+                if bus.port_open:
+                    self.get_logger().info(f"{bus.config.port} reopened")
+                else:
+                    self.get_logger().error(f"{bus.config.port} lost: reopening it")
+            self._log_links(bus, before)
+        if not bus.closing:
+            self._bus_failure = "bus process ended"
+            self.get_logger().fatal("bus process ended, the boards' watchdogs will stop them")
 
-    def _publish_states(self, bus: _Bus, report: CycleReport) -> None:
-        answered = [i for i, b in enumerate(bus.config.board_ids) if b in report.states]
+    def _publish_states(self, bus: _Bus, report: BusReport) -> None:
+        cycle = report.cycle
+        answered = [i for i, b in enumerate(bus.config.board_ids) if b in cycle.states]
         if not answered:
             return
-        states = [report.states[bus.config.board_ids[i]] for i in answered]
+        states = [cycle.states[bus.config.board_ids[i]] for i in answered]
+        # Stamped when the boards answered: reports queue up while this process stands still.
+        age = Duration(seconds=max(0.0, time.monotonic() - report.finished))
         self._states_pub.publish(
             bus.codec.states(
-                self.get_clock().now().to_msg(),
+                (self.get_clock().now() - age).to_msg(),
                 np.array([s.steer for s in states]),
                 np.array([s.steer_rate for s in states]),
                 np.array([s.wheel_angle for s in states]),
@@ -342,10 +331,10 @@ class SerialDriverNode(LifecycleNode):
             )
         )
 
-    def _log_links(self, bus: _Bus, before: dict[int, bool]) -> None:
+    def _log_links(self, bus: _Bus, before: dict[int, BoardStats]) -> None:
         for cell, board_id in zip(bus.config.cells, bus.config.board_ids, strict=True):
-            up = bus.master.stats[board_id].link_up
-            if up == before[board_id]:
+            up = bus.stats[board_id].link_up
+            if up == before[board_id].link_up:
                 continue
             if up:
                 self.get_logger().info(f"board {board_id} (cell {cell}): link up")
@@ -378,11 +367,12 @@ class SerialDriverNode(LifecycleNode):
             reason = self._configure_failure or "waiting for a transition"
             statuses[name] = Health(DiagnosticStatus.WARN, f"{values['state']}: {reason}", values)
         else:
-            master = bus.master
-            values["stale_replies"] = str(master.stale_replies)
+            values["stale_replies"] = str(bus.stale_replies)
+            values["dropped_reports"] = str(bus.dropped_reports)
+            values["dropped_commands"] = str(bus.process.dropped_commands)
             if self._bus_failure is not None:
-                driver = Health(DiagnosticStatus.ERROR, f"bus thread failed: {self._bus_failure}", values)
-            elif not master.port_open:
+                driver = Health(DiagnosticStatus.ERROR, f"bus process failed: {self._bus_failure}", values)
+            elif not bus.port_open:
                 driver = Health(DiagnosticStatus.ERROR, "port lost: reopening it", values)
             elif self._estopped:
                 driver = Health(DiagnosticStatus.WARN, "e-stop latched", values)
@@ -390,13 +380,12 @@ class SerialDriverNode(LifecycleNode):
                 driver = Health(DiagnosticStatus.OK, values["state"], values)
             statuses[name] = driver
             for cell, board_id in zip(bus.config.cells, bus.config.board_ids, strict=True):
-                statuses[f"{name}: board {board_id}"] = board_health(board_id, cell, master.stats[board_id])
+                statuses[f"{name}: board {board_id}"] = board_health(board_id, cell, bus.stats[board_id])
         self._diagnostics.publish(diagnostics(self.get_clock().now().to_msg(), statuses, values["port"]))
 
 
 def board_health(board_id: int, cell: int, stats: BoardStats) -> Health:
-    """One board's line of /diagnostics. The counters are read while the bus thread may update them:
-    each is consistent, two may be one cycle apart."""
+    """One board's line of /diagnostics, from the stats of one bus report."""
     identity = stats.identity
     values = {
         "board_id": str(board_id),

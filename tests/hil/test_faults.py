@@ -102,9 +102,8 @@ def test_estop_a_killed_driver_and_an_unplugged_port_stop_every_wheel_and_the_lo
     )
     assert stopped - killed <= bound
     assert moved == 0.0, "a wheel moved while no driver was there"
-    # At least once: a few seconds after its start, a new driver was seen to stall for 0.3 s inside
-    # a publish (rclpy holds the GIL throughout rcl_publish, so its bus thread stops too), and the
-    # watchdogs then trip once more.
+    # At least once: the kill of the driver's process group (node and bus process) left the boards
+    # to their watchdogs.
     assert all(trips[b] > tripped[b] for b in BOARDS), "every board's watchdog tripped"
 
     # The port unplugged for `outage` s: the watchdogs stop every wheel again, the driver reopens it.

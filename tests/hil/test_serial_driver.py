@@ -251,6 +251,92 @@ def test_a_killed_driver_leaves_the_boards_to_their_watchdog(rosgraph: RosGraph,
     assert all(Flags.WATCHDOG in f for f in flags)
 
 
+def bus_process_of(pid: int) -> int:
+    """The pid of the bus process (fadm_drivers.bus_process) of the driver process `pid`."""
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    assert len(children) == 1, f"the driver's children: {children}"
+    return int(children[0])
+
+
+def gone(pid: int) -> bool:
+    """Whether process `pid` has exited (a zombie nobody reaped counts as gone)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def test_a_driver_that_stands_still_leaves_its_boards_fed(rosgraph: RosGraph, tmp_path: Path) -> None:
+    """The driver's process frozen for a second, as a long stall in rclpy or DDS would: its bus
+    process cycles on, stops every wheel once the last command is `command_timeout` old and feeds
+    the boards stop commands, so that no watchdog trips. Thawed, the driver drives again."""
+    link = tmp_path / "bus"
+    bus = EmulatedBus(BOARDS, LIMITS)
+    with PtyBoardEmulator(link, bus) as emulator:
+
+        def wheels() -> np.ndarray:
+            with emulator.lock:
+                return bus.actuators.wheel_rate.copy()
+
+        rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})])
+        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
+        driver = rosgraph.graph.nodes["serial_driver"].process.pid
+        os.kill(driver, signal.SIGSTOP)
+        frozen = time.monotonic()
+        try:
+            while np.any(wheels() != 0.0) and time.monotonic() - frozen < 5.0:
+                time.sleep(0.002)
+            stopped = time.monotonic() - frozen
+            time.sleep(max(0.0, 1.0 - stopped))
+            with emulator.lock:
+                trips = {b: board.watchdog_trips for b, board in bus.boards.items()}
+                flags = {b: board.flags for b, board in bus.boards.items()}
+        finally:
+            os.kill(driver, signal.SIGCONT)
+        assert np.all(wheels() == 0.0)
+        assert stopped <= DRIVER.command_timeout + stop_time(4.0) + JITTER, f"stopped after {stopped:.3f} s"
+        assert trips == dict.fromkeys(BOARDS, 0), "the bus process fed every board"
+        assert not any(Flags.WATCHDOG in f for f in flags.values())
+        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s again")
+
+
+def test_a_driver_killed_alone_leaves_its_bus_process_to_stop_the_wheels(
+    rosgraph: RosGraph, tmp_path: Path
+) -> None:
+    """Only the driver's own process killed (its bus process spared, unlike a kill of the
+    process group): the bus process finds the node gone, commands every wheel to stop at once
+    and exits. No watchdog had to trip."""
+    link = tmp_path / "bus"
+    bus = EmulatedBus(BOARDS, LIMITS)
+    with PtyBoardEmulator(link, bus) as emulator:
+
+        def wheels() -> np.ndarray:
+            with emulator.lock:
+                return bus.actuators.wheel_rate.copy()
+
+        rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})])
+        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
+        driver = rosgraph.graph.nodes.pop("serial_driver").process
+        child = bus_process_of(driver.pid)
+        killed = time.monotonic()
+        driver.kill()
+        driver.wait(timeout=10)
+        while not gone(child) and time.monotonic() - killed < 5.0:
+            time.sleep(0.002)
+        exited = time.monotonic() - killed
+        while np.any(wheels() != 0.0) and time.monotonic() - killed < 5.0:
+            time.sleep(0.002)
+        stopped = time.monotonic() - killed
+        with emulator.lock:
+            trips = {b: board.watchdog_trips for b, board in bus.boards.items()}
+    assert gone(child), "the bus process exited"
+    assert np.all(wheels() == 0.0)
+    # Exited once it had sent the stop: the wheels then ramp down on the boards.
+    assert exited <= JITTER, f"the bus process exited {exited:.3f} s after the driver"
+    assert stopped <= stop_time(4.0) + JITTER, f"stopped after {stopped:.3f} s"
+    assert trips == dict.fromkeys(BOARDS, 0), "stopped by command, not by the watchdogs"
+
+
 def test_a_board_of_another_protocol_version_fails_configure(rosgraph: RosGraph, tmp_path: Path) -> None:
     link = tmp_path / "bus"
     with PtyBoardEmulator(link, EmulatedBus(BOARDS, LIMITS, versions={3: 2})):
