@@ -37,6 +37,9 @@ class Decision:
     commands: CellCommands
     tracking: bool  # True when commanding motion from a trusted pose
     reason: str  # why the wheels are stopped, or what the controller is doing
+    # The reason without its figures (a pose's age, a refused pose's values): what the node
+    # logs a change of, once, where the reason itself may change every cycle.
+    situation: str
     error: Pose | None  # pose - goal (m, m, rad), when both are known
     goal_reached: bool  # an operator goal is set and the error is within tolerance
     pose_age: float | None  # s, age of the pose used, None before the first pose
@@ -53,7 +56,7 @@ class Controller:
         self._pose_stamp = 0.0
         self._goal: Pose | None = None
         self._goal_from_operator = False
-        self._pose_fault = "no pose received yet"
+        self._pose_fault = ("no pose", "no pose received yet")  # (situation, reason)
         self._reached = False
         self._clock = -math.inf  # s, the latest time seen
         self.clock_jumps = 0  # times the clock went back
@@ -134,7 +137,7 @@ class Controller:
     def refuse_pose(self, reason: str) -> None:
         """A pose message that could not be used, for `reason`: stop until a good one comes."""
         self._pose = None
-        self._pose_fault = reason
+        self._pose_fault = ("pose refused", reason)
 
     def _follow_clock(self, now: float) -> None:
         """Forget the pose (and a goal taken from it) when `now` (s) is before a time seen already."""
@@ -158,9 +161,10 @@ class Controller:
         reached = error is not None and self._goal_from_operator and self._within_tolerance(error)
         self._reached = reached
         if pose is None or goal is None:
-            return self._stop(self._pose_fault, error, reached, age)
+            return self._stop(*self._pose_fault, error, reached, age)
         if age is not None and age > self.config.pose_timeout:
             return self._stop(
+                "pose stale",
                 f"pose stale: {age:.3f} s old > pose_timeout {self.config.pose_timeout:g} s",
                 error,
                 reached,
@@ -177,7 +181,7 @@ class Controller:
             reason = "tracking goal"
         else:
             reason = "holding the object where it is (no goal yet)"
-        return Decision(commands, True, reason, error, reached, age)
+        return Decision(commands, True, reason, reason, error, reached, age)
 
     def _within_tolerance(self, error: Pose) -> bool:
         """Within tolerance; once reached, within twice the tolerance, so noise does not flap it."""
@@ -187,8 +191,12 @@ class Controller:
             and abs(error[2]) <= widen * self.config.goal_tolerance_yaw
         )
 
-    def _stop(self, reason: str, error: Pose | None, reached: bool, age: float | None) -> Decision:
-        return Decision(self._mapper.hold(), False, f"stopped: {reason}", error, reached, age)
+    def _stop(
+        self, situation: str, reason: str, error: Pose | None, reached: bool, age: float | None
+    ) -> Decision:
+        return Decision(
+            self._mapper.hold(), False, f"stopped: {reason}", f"stopped: {situation}", error, reached, age
+        )
 
 
 class _TableBounds:

@@ -52,6 +52,7 @@ from fadm_control.node_runtime import (
     LATCHED_QOS,
     STREAM_PUBLISH_QOS,
     STREAM_SUBSCRIBE_QOS,
+    GraphCount,
     declare_parameters,
     load_config,
     now_seconds,
@@ -72,6 +73,7 @@ class ControllerNode(Node):
         self._last: Decision | None = None
         self._commands = self.create_publisher(JointState, "cell_commands", STREAM_PUBLISH_QOS)
         self._tracking_error = self.create_publisher(Vector3Stamped, "~/tracking_error", STREAM_PUBLISH_QOS)
+        self._tracking_error_readers = GraphCount(self._tracking_error.get_subscription_count)
         self._goal_reached = self.create_publisher(Bool, "~/goal_reached", LATCHED_QOS)
         self._active_goal = self.create_publisher(PoseStamped, "~/goal", LATCHED_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -175,7 +177,7 @@ class ControllerNode(Node):
         if begin is not None:
             self._cycles.record(time.perf_counter() - begin, now)
         # Nobody listening (a latency benchmark, a bare graph): skip building what no one would read.
-        if decision.error is not None and self._tracking_error.get_subscription_count():
+        if decision.error is not None and self._tracking_error_readers():
             error = Vector3Stamped()
             error.header.stamp = stamp
             error.header.frame_id = "table"
@@ -184,7 +186,7 @@ class ControllerNode(Node):
         previous, self._last = self._last, decision
         if previous is None or previous.goal_reached != decision.goal_reached:
             self._goal_reached.publish(Bool(data=decision.goal_reached))
-        if previous is None or previous.reason != decision.reason:
+        if previous is None or previous.situation != decision.situation:
             # rclpy ties a severity to each call site, so the two levels need two calls.
             if decision.tracking:
                 self.get_logger().info(decision.reason)

@@ -63,6 +63,24 @@ def test_stale_pose_stops_wheels_and_holds_steer() -> None:
     np.testing.assert_array_equal(stale.commands.steer_angle, moving.commands.steer_angle)
 
 
+def test_the_situation_stays_while_its_figures_change() -> None:
+    """The node logs a change of situation: a pose that keeps ageing, or poses refused one after
+    another for different values, are one situation each, however the reason's figures change."""
+    c = Controller(CONFIG)
+    assert c.update(0.0).situation == "stopped: no pose"
+    c.set_pose((0.1, 0.0, 0.0), 1.0, 1.0)
+    assert c.update(1.0).situation == "holding the object where it is (no goal yet)"
+    later = [c.update(1.0 + CONFIG.pose_timeout + dt) for dt in (0.01, 0.02)]
+    assert later[0].reason != later[1].reason
+    assert {d.situation for d in later} == {"stopped: pose stale"}
+    refused = []
+    for x in (50.0, 60.0):
+        assert c.set_pose((x, 0.0, 0.0), 2.0, 2.0) is not None
+        refused.append(c.update(2.0))
+    assert refused[0].reason != refused[1].reason
+    assert {d.situation for d in refused} == {"stopped: pose refused"}
+
+
 @pytest.mark.parametrize("pose", [(math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (0.0, 0.0, math.nan)])
 def test_non_finite_pose_stops_until_a_good_one(pose) -> None:
     c = controller()
