@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import gc
+import math
 import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Collection, Mapping, Sequence
 from typing import Any, TypeVar, cast
 
@@ -169,6 +171,30 @@ GOAL_QOS = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE, durabilit
 LATCHED_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
+
+
+GRAPH_CHECK_PERIOD = 0.1  # s of wall time, see GraphCount
+
+
+class GraphCount:
+    """How many publishers or subscribers a topic has, asked of rclpy at most every `period` s
+    of wall time. Each question costs 10 to 30 us, a few per cent of a lockstep frame or of a
+    1 kHz control cycle, while the graph changes seldom; where this is used (skipping a message
+    nobody reads, a lockstep wait) a change seen `period` late is harmless."""
+
+    def __init__(self, count: Callable[[], int], period: float = GRAPH_CHECK_PERIOD) -> None:
+        self._count = count
+        self._period = period
+        self._value = 0
+        self._due = -math.inf
+
+    def __call__(self, *, fresh: bool = False) -> int:
+        """The count, asked anew when `fresh` or when the last answer is `period` s old."""
+        now = time.monotonic()
+        if fresh or now >= self._due:
+            self._value = self._count()
+            self._due = now + self._period
+        return self._value
 
 
 def now_seconds(node: Node) -> float:

@@ -69,6 +69,7 @@ from fadm_control.messages import (
 from fadm_control.node_runtime import (
     STREAM_PUBLISH_QOS,
     STREAM_SUBSCRIBE_QOS,
+    GraphCount,
     declare_parameters,
     load_config,
     now_seconds,
@@ -110,12 +111,14 @@ class SimNode(Node):
         if self._internal:
             self._clock_pub = self.create_publisher(Clock, "/clock", 10)
             self._states_pub = self.create_publisher(JointState, "cell_states", STREAM_PUBLISH_QOS)
+            self._states_readers = GraphCount(self._states_pub.get_subscription_count)
             # Raw: a 10,000-cell command is read in place instead of as 20,000 Python strings.
             self.create_subscription(
                 JointState, "cell_commands", self._on_commands, STREAM_SUBSCRIBE_QOS, raw=True
             )
         else:
             self.create_subscription(JointState, "cell_states", self._on_states, STREAM_SUBSCRIBE_QOS)
+        self._controllers = GraphCount(lambda: self.count_publishers("cell_commands"))
         self.create_subscription(PoseStamped, "~/set_object_pose", self._on_teleport, 10)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.create_service(SetBool, "~/pause", self._on_pause)
@@ -242,7 +245,7 @@ class SimNode(Node):
             frames.append((exposure, frame))
         self._truth_pub.publish(pose_bytes(self._pose_wire, self.world.physics.pose, now))
         # Nobody listening (the sim-in-the-loop graph): skip building what no one would read.
-        if self._internal and self._states_pub.get_subscription_count():
+        if self._internal and self._states_readers():
             a = self.world.actuators
             self._states_pub.publish(
                 self._codec.states_bytes(now, a.steer_angle, a.steer_rate, a.wheel_angle, a.wheel_rate)
@@ -250,8 +253,9 @@ class SimNode(Node):
         return frames
 
     def _await_answer(self, executor: Executor, stamp: float, frame: bytes, stop: threading.Event) -> None:
-        """Spin until a command answering the frame exposed at `stamp` (s) has come; resend it meanwhile."""
-        if self.count_publishers("cell_commands") == 0:
+        """Spin until a command answering the frame exposed at `stamp` (s) has come; resend it
+        meanwhile. Not if no controller is there, nor once it has gone."""
+        if self._controllers() == 0:
             return
         deadline = time.monotonic() + self.config.lockstep_timeout
         resend = time.monotonic() + RESEND_PERIOD
@@ -266,6 +270,8 @@ class SimNode(Node):
                 )
                 return
             if now >= resend:
+                if self._controllers(fresh=True) == 0:
+                    return
                 self._pose_pub.publish(frame)
                 resend = now + RESEND_PERIOD
             executor.spin_once(timeout_sec=min(deadline, resend) - now)
