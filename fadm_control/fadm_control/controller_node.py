@@ -131,7 +131,7 @@ class ControllerNode(Node):
             self._reject("pose", fault)
         self._pose_stamp = stamp
         self._last_pose_answer = now
-        self._publish(begin)
+        self._publish(begin, now)
 
     def _on_goal(self, msg: PoseStamped) -> None:
         try:
@@ -153,16 +153,18 @@ class ControllerNode(Node):
         # was answered already and a second command would only double the traffic. A clock
         # that went back (a restarted sim) leaves the last answer in its future: no gap to wait for.
         begin = time.perf_counter()
-        since_answer = now_seconds(self) - self._last_pose_answer
+        now = now_seconds(self)
+        since_answer = now - self._last_pose_answer
         if since_answer < 0.0:
             self._cycles.restart(self._cycles.period)
         if not 0.0 <= since_answer < 1.5 / self._controller.config.rate_hz:
-            self._publish(begin)
+            self._publish(begin, now)
 
-    def _publish(self, begin: float | None = None) -> None:
-        """Compute and publish the command; a control cycle when `begin` (time.perf_counter()
-        at the start of the pose or timer callback) is given."""
-        now = now_seconds(self)
+    def _publish(self, begin: float | None = None, now: float | None = None) -> None:
+        """Compute and publish the command at `now` (s, default: the clock's time); a control
+        cycle when `begin` (time.perf_counter() at the start of the pose or timer callback) is given."""
+        if now is None:
+            now = now_seconds(self)
         decision = self._controller.update(now)
         # Stamped with the pose the command comes from; zero before any pose, so that nothing
         # (a latency probe, the sim's lockstep) takes a stop command for an answer to a pose,
