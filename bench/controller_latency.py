@@ -11,8 +11,10 @@ Cases:
 
 * `rclpy echo (floor)`: bench/echo_node.py in the controller's place, answering each pose with
   a fixed command and nothing else: what any rclpy node costs here, side by side in the run;
-* `latency`: one pose at a time (the next one once the answer is in, at most `--rate` Hz),
-  9 cells and 100x100 = 10^4 cells: median, p99, max;
+* `latency`: one pose at a time (the next one once the answer is in, at most `pace` Hz),
+  9 cells and 100x100 = 10^4 cells: median, p99, max. At 9 cells at two paces, 100 Hz (a
+  camera) and 1 kHz (motion capture): on this VM a process idle for 10 ms takes some 0.25 ms
+  longer to wake (the echo node shows it as much as the controller);
 * `sustained`: poses at 1 kHz on a fixed schedule for `--seconds` s, as a 1 kHz motion-capture
   system would send them, with the controller's `rate_hz` at 1000: a cycle is late when its
   command arrives more than one period (1 ms) after the pose was sent, missed when it never
@@ -157,7 +159,7 @@ def ping_pong(client: Client, poses: int, rate_hz: float) -> dict[str, Any]:
         else:
             missed += 1
         client.spin_until(sent + 1.0 / rate_hz)
-    return {"poses": poses, "missed": missed, **percentiles_us(latencies)}
+    return {"poses": poses, "pace_hz": rate_hz, "missed": missed, **percentiles_us(latencies)}
 
 
 def sustained(client: Client, seconds: float, rate_hz: float) -> dict[str, Any]:
@@ -237,6 +239,8 @@ def main() -> int:
     latency_cases = [
         (9, {}, args.poses, 100.0, True),
         (9, {}, args.poses, 100.0, False),
+        (9, {}, args.poses, 1000.0, True),
+        (9, {}, args.poses, 1000.0, False),
         (10_000, grid, max(args.poses // 10, 10), 20.0, False),
     ]
     for cells, overrides, poses, rate, echo in latency_cases:
@@ -250,21 +254,24 @@ def main() -> int:
         "controller latency, pose sent -> command received, across processes; "
         f"{machine}, Python {sys.version.split()[0]}"
     )
-    print("| case | node | cells | poses | median us | p99 us | max us | missed | late | node CPU |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| case | node | cells | pace Hz | poses | median us | p99 us | max us | missed | late | CPU |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for row in rows:
         poses = row.get("poses", row.get("cycles"))
         late = row.get("late", "-")
+        pace = row.get("pace_hz", row.get("rate_hz"))
         print(
-            f"| {row['case']} | {row['node']} | {row['cells']} | {poses} | {row['median_us']:.0f} | "
-            f"{row['p99_us']:.0f} | {row['max_us']:.0f} | {row['missed']} | {late} | "
-            f"{100 * row['controller_cpu_share']:.0f}% |"
+            f"| {row['case']} | {row['node']} | {row['cells']} | {pace:g} | {poses} | "
+            f"{row['median_us']:.0f} | {row['p99_us']:.0f} | {row['max_us']:.0f} | {row['missed']} | "
+            f"{late} | {100 * row['controller_cpu_share']:.0f}% |"
         )
-    nine = rows[1]
-    print(
-        f"\n9 cells: median {nine['median_us']:.0f} us (target < {TARGETS_US['median']:.0f}), "
-        f"p99 {nine['p99_us']:.0f} us (target < {TARGETS_US['p99']:.0f})"
-    )
+    print()
+    for nine in (r for r in rows if r["case"] == "latency" and r["cells"] == 9 and r["node"] == "controller"):
+        print(
+            f"9 cells, one pose at a time at {nine['pace_hz']:g} Hz: median {nine['median_us']:.0f} us "
+            f"(target < {TARGETS_US['median']:.0f}), p99 {nine['p99_us']:.0f} us "
+            f"(target < {TARGETS_US['p99']:.0f})"
+        )
     run = rows[-1]
     print(
         f"1 kHz for {run['seconds']:g} s: {run['late']} late and {run['missed']} missed of {run['cycles']} "
