@@ -1,7 +1,8 @@
 """Benchmark: the paper's experiment as a whole graph (sim + controller processes over DDS, lockstep).
 
-Prints, per law and repeat, the sim time, the wall time, the real-time factor and the CPU
-seconds of each node; the median real-time factor is the figure the README quotes.
+Prints, per law and repeat, the sim time and the wall time from the sim's clock starting to
+move to the end, their ratio (the real-time factor), the start-up before it (DDS discovery) and
+the CPU seconds of each node; the median real-time factor is the figure the README quotes.
 
     python bench/sim_graph.py [--repeats 3] [--duration 30] [--json PATH]
 """
@@ -24,17 +25,17 @@ def main() -> int:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     runs = []
-    print("| law | run | sim (s) | wall (s) | real-time factor | CPU sim (s) | CPU controller (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| law | run | sim (s) | wall (s) | real-time factor | start-up (s) | CPU sim (s) | CPU ctrl (s) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for law in args.laws:
         for repeat in range(args.repeats):
             result = run_experiment(PAPER_START, PAPER_GOAL, law, args.duration)
             cpu = result.cpu_seconds
             runs.append(result.summary())
             print(
-                f"| {law} | {repeat + 1} | {result.sim_time:.1f} | {result.wall_time:.2f} | "
-                f"{result.real_time_factor:.1f} | {cpu.get('sim', float('nan')):.2f} | "
-                f"{cpu.get('controller', float('nan')):.2f} |",
+                f"| {law} | {repeat + 1} | {result.timed_sim_time:.1f} | {result.wall_time:.2f} | "
+                f"{result.real_time_factor:.1f} | {result.startup_time:.2f} | "
+                f"{cpu.get('sim', float('nan')):.2f} | {cpu.get('controller', float('nan')):.2f} |",
                 flush=True,
             )
     factors = [run["real_time_factor"] for run in runs]

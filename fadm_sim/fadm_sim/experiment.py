@@ -59,7 +59,14 @@ class Result:
     goal: Pose
     truth: NDArray[np.float64]  # (k, 4): sim time (s), x, y, yaw of the true pose
     measured: NDArray[np.float64]  # (m, 4): exposure time (s), x, y, yaw as the camera saw it
-    wall_time: float  # s from the first to the last true pose
+    # The speed: `timed_sim_time` s of sim time went by in `wall_time` s of wall time, from the
+    # first true pose heard after the sim's clock started moving to the last. Start-up (the sim
+    # waits for the controller's discovery before its clock starts, and repeats a first frame
+    # the controller's subscription did not match in time) is `startup_time` s of wall time
+    # before that: DDS discovery, which took anything from 0.01 s to 3 s here, not the sim's speed.
+    wall_time: float
+    timed_sim_time: float
+    startup_time: float
     tolerance: tuple[float, float]  # (m, rad) used for the settling time
     # CPU s per node, from the start of sim time to the end
     cpu_seconds: dict[str, float] = field(default_factory=dict)
@@ -71,7 +78,7 @@ class Result:
 
     @property
     def real_time_factor(self) -> float:
-        return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+        return self.timed_sim_time / self.wall_time if self.wall_time > 0 else math.inf
 
     @property
     def final_pose(self) -> Pose:
@@ -110,6 +117,8 @@ class Result:
             "settling_time_s": self.settling_time,
             "sim_time_s": self.sim_time,
             "wall_time_s": self.wall_time,
+            "timed_sim_time_s": self.timed_sim_time,
+            "startup_time_s": self.startup_time,
             "real_time_factor": self.real_time_factor,
             "cpu_seconds": self.cpu_seconds,
         }
@@ -200,18 +209,25 @@ def run_experiment(
             origin = time.time() if wall_clock else 0.0
             started = pause.call_async(SetBool.Request(data=False))
             graph.wait(started.done, 30.0, "the sim to start")
-            wall_start = time.monotonic()
+            unpaused = time.monotonic()
             cpu_start = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
+            # (wall time, sim time) when the sim's clock was first seen moving, and at the end
+            timed: list[tuple[float, float]] = []
 
             def finished() -> bool:
                 last = truth.last()
                 now = stamp_to_seconds(last.header.stamp) - origin
+                if not timed and now > 0.0:
+                    timed.append((time.monotonic(), now))
                 while pending and now >= pending[0][0]:
                     teleport_pub.publish(pose_to_msg(pending.pop(0)[1], last.header.stamp))
-                return now >= duration
+                if now < duration:
+                    return False
+                timed.append((time.monotonic(), now))
+                return True
 
             graph.wait(finished, wall_timeout or 60.0 + 2.0 * duration, f"{duration:g} s of sim time")
-            wall_time = time.monotonic() - wall_start
+            (moving, sim_from), (end, sim_to) = timed[0], timed[-1]
             cpu_end = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
             cpu = {
                 name: end - began
@@ -227,7 +243,9 @@ def run_experiment(
         goal,
         _poses(truth.snapshot(), origin),
         _poses(measured.snapshot(), origin),
-        wall_time,
+        end - moving,
+        sim_to - sim_from,
+        moving - unpaused,
         tolerance,
         cpu,
         "HIL" if wall_clock else "sim",
@@ -270,10 +288,11 @@ def table(results: Sequence[Result]) -> str:
                 "sim (s)",
                 "wall (s)",
                 "real-time factor",
+                "start-up (s)",
             ]
         ),
-        row(["---"] * 10),
-        row(["paper (experiment)", "0.01", "0.01", "0.05", "10, 10", "50", "", "", "", ""]),
+        row(["---"] * 11),
+        row(["paper (experiment)", "0.01", "0.01", "0.05", "10, 10", "50", "", "", "", "", ""]),
     ]
     for r in results:
         ex, ey, eyaw = r.final_error
@@ -288,9 +307,10 @@ def table(results: Sequence[Result]) -> str:
                     f"{ex * 1e3:.3f}, {ey * 1e3:.3f}",
                     f"{eyaw * 1e3:.3f}",
                     settle,
-                    f"{r.sim_time:.1f}",
+                    f"{r.timed_sim_time:.1f}",
                     f"{r.wall_time:.2f}",
                     f"{r.real_time_factor:.1f}",
+                    f"{r.startup_time:.2f}",
                 ]
             )
         )

@@ -293,6 +293,9 @@ def plot_run_folder(run: Path, out: Path) -> list[Path]:
             truth,
             camera,
             summary["wall_time_s"],
+            # Run folders written before start-up was timed apart have neither.
+            summary.get("timed_sim_time_s", summary["sim_time_s"]),
+            summary.get("startup_time_s", 0.0),
             _tolerance(),
         )
         written += [out / f"figure5_{law}.png", out / f"tracking_error_{law}.png"]

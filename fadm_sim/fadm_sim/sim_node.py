@@ -272,6 +272,7 @@ class SimNode(Node):
             if now >= resend:
                 if self._controllers(fresh=True) == 0:
                     return
+                self._counts["lockstep_resends"] += 1
                 self._pose_pub.publish(frame)
                 resend = now + RESEND_PERIOD
             executor.spin_once(timeout_sec=min(deadline, resend) - now)

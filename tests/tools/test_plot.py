@@ -94,7 +94,7 @@ def test_run_folder_becomes_figures(fadm: Fadm, tmp_path: Path) -> None:
     decay = np.exp(-0.6 * t)[:, None]
     start, goal = (0.4, -0.4, 2.6), (0.0, 0.0, 0.0)
     truth = np.column_stack([t, np.array(start) * decay])
-    result = Result("paper", start, goal, truth, truth[::2], 1.0, (0.002, 0.01))
+    result = Result("paper", start, goal, truth, truth[::2], 1.0, 1.0, 0.0, (0.002, 0.01))
     write_trajectory(result, tmp_path / "trajectory_paper.csv")
     (tmp_path / "results.json").write_text(json.dumps([result.summary()]))
     out = fadm.run("plot", str(tmp_path))
