@@ -9,6 +9,7 @@ import math
 import os
 import signal
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -224,31 +225,57 @@ def test_lifecycle_of_a_renamed_driver_configured_by_its_own_file_section(
     rig.wait_status("serial_driver_a", lambda s: s["state"] == "unconfigured", "unconfigured again")
 
 
-def test_a_killed_driver_leaves_the_boards_to_their_watchdog(rosgraph: RosGraph, tmp_path: Path) -> None:
-    # The boards in this process, so that the test sees their wheels directly and at once.
-    link = tmp_path / "bus"
-    bus = EmulatedBus(BOARDS, LIMITS)
-    with PtyBoardEmulator(link, bus) as emulator:
-        rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})])
-        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
-        killed = time.monotonic()
-        driver = rosgraph.graph.nodes["serial_driver"]
-        driver.signal(signal.SIGKILL)  # no stop command, no closing of the port: the driver is just gone
-        driver.process.wait(timeout=10)
+class BoardsHere:
+    """The boards in this process, so that a test sees their wheels directly and at once, and a
+    serial_driver process driving every wheel at 4 rad/s."""
 
-        def wheels() -> np.ndarray:
-            with emulator.lock:
-                return bus.actuators.wheel_rate.copy()
+    RATE = 4.0  # rad/s
 
-        while np.any(wheels() != 0.0) and time.monotonic() - killed < 5.0:
+    def __init__(self, rosgraph: RosGraph, emulator: PtyBoardEmulator, bus: EmulatedBus) -> None:
+        self.emulator, self.bus = emulator, bus
+        self.rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(emulator.link)})])
+        self.drive()
+
+    def drive(self) -> None:
+        self.rig.drive_until(0.0, self.RATE, lambda: self.rig.wheels_at(self.RATE), "every wheel at 4 rad/s")
+
+    def wheels(self) -> np.ndarray:
+        with self.emulator.lock:
+            return self.bus.actuators.wheel_rate.copy()
+
+    def stopped_after(self, since: float) -> float:
+        """s from `since` (time.monotonic()) until every wheel is at rest (5 s at most)."""
+        while np.any(self.wheels() != 0.0) and time.monotonic() - since < 5.0:
             time.sleep(0.002)
-        stopped = time.monotonic() - killed
-        with emulator.lock:
-            flags = [board.flags for board in bus.boards.values()]
-    assert np.all(wheels() == 0.0)
+        return time.monotonic() - since
+
+    def boards(self) -> dict[int, tuple[int, Flags]]:
+        """Every board's watchdog trip count and flags."""
+        with self.emulator.lock:
+            return {b: (board.watchdog_trips, board.flags) for b, board in self.bus.boards.items()}
+
+
+@pytest.fixture
+def boards_here(rosgraph: RosGraph, tmp_path: Path) -> Iterator[BoardsHere]:
+    bus = EmulatedBus(BOARDS, LIMITS)
+    with PtyBoardEmulator(tmp_path / "bus", bus) as emulator:
+        yield BoardsHere(rosgraph, emulator, bus)
+
+
+def test_a_killed_driver_leaves_the_boards_to_their_watchdog(
+    rosgraph: RosGraph, boards_here: BoardsHere
+) -> None:
+    killed = time.monotonic()
+    driver = rosgraph.graph.nodes["serial_driver"]
+    driver.signal(signal.SIGKILL)  # its process group: no stop command, no port closed, just gone
+    driver.process.wait(timeout=10)
+    stopped = boards_here.stopped_after(killed)
+    assert np.all(boards_here.wheels() == 0.0)
     # The last command was at most one command period old; the rest is the watchdog and the ramp.
-    assert stopped <= DRIVER.watchdog_ms / 1000.0 + stop_time(4.0) + JITTER, f"stopped after {stopped:.3f} s"
-    assert all(Flags.WATCHDOG in f for f in flags)
+    assert stopped <= DRIVER.watchdog_ms / 1000.0 + stop_time(BoardsHere.RATE) + JITTER, (
+        f"stopped after {stopped:.3f} s"
+    )
+    assert all(Flags.WATCHDOG in flags for _, flags in boards_here.boards().values())
 
 
 def bus_process_of(pid: int) -> int:
@@ -266,74 +293,51 @@ def gone(pid: int) -> bool:
         return True
 
 
-def test_a_driver_that_stands_still_leaves_its_boards_fed(rosgraph: RosGraph, tmp_path: Path) -> None:
+def test_a_driver_that_stands_still_leaves_its_boards_fed(
+    rosgraph: RosGraph, boards_here: BoardsHere
+) -> None:
     """The driver's process frozen for a second, as a long stall in rclpy or DDS would: its bus
     process cycles on, stops every wheel once the last command is `command_timeout` old and feeds
     the boards stop commands, so that no watchdog trips. Thawed, the driver drives again."""
-    link = tmp_path / "bus"
-    bus = EmulatedBus(BOARDS, LIMITS)
-    with PtyBoardEmulator(link, bus) as emulator:
-
-        def wheels() -> np.ndarray:
-            with emulator.lock:
-                return bus.actuators.wheel_rate.copy()
-
-        rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})])
-        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
-        driver = rosgraph.graph.nodes["serial_driver"].process.pid
-        os.kill(driver, signal.SIGSTOP)
-        frozen = time.monotonic()
-        try:
-            while np.any(wheels() != 0.0) and time.monotonic() - frozen < 5.0:
-                time.sleep(0.002)
-            stopped = time.monotonic() - frozen
-            time.sleep(max(0.0, 1.0 - stopped))
-            with emulator.lock:
-                trips = {b: board.watchdog_trips for b, board in bus.boards.items()}
-                flags = {b: board.flags for b, board in bus.boards.items()}
-        finally:
-            os.kill(driver, signal.SIGCONT)
-        assert np.all(wheels() == 0.0)
-        assert stopped <= DRIVER.command_timeout + stop_time(4.0) + JITTER, f"stopped after {stopped:.3f} s"
-        assert trips == dict.fromkeys(BOARDS, 0), "the bus process fed every board"
-        assert not any(Flags.WATCHDOG in f for f in flags.values())
-        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s again")
+    driver = rosgraph.graph.nodes["serial_driver"].process.pid
+    os.kill(driver, signal.SIGSTOP)
+    frozen = time.monotonic()
+    try:
+        stopped = boards_here.stopped_after(frozen)
+        time.sleep(max(0.0, 1.0 - stopped))
+        boards = boards_here.boards()
+    finally:
+        os.kill(driver, signal.SIGCONT)
+    assert np.all(boards_here.wheels() == 0.0)
+    assert stopped <= DRIVER.command_timeout + stop_time(BoardsHere.RATE) + JITTER, (
+        f"stopped after {stopped:.3f} s"
+    )
+    assert {b: trips for b, (trips, _) in boards.items()} == dict.fromkeys(BOARDS, 0), "every board fed"
+    assert not any(Flags.WATCHDOG in flags for _, flags in boards.values())
+    boards_here.drive()
 
 
 def test_a_driver_killed_alone_leaves_its_bus_process_to_stop_the_wheels(
-    rosgraph: RosGraph, tmp_path: Path
+    rosgraph: RosGraph, boards_here: BoardsHere
 ) -> None:
     """Only the driver's own process killed (its bus process spared, unlike a kill of the
     process group): the bus process finds the node gone, commands every wheel to stop at once
     and exits. No watchdog had to trip."""
-    link = tmp_path / "bus"
-    bus = EmulatedBus(BOARDS, LIMITS)
-    with PtyBoardEmulator(link, bus) as emulator:
-
-        def wheels() -> np.ndarray:
-            with emulator.lock:
-                return bus.actuators.wheel_rate.copy()
-
-        rig = Rig(rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})])
-        rig.drive_until(0.0, 4.0, lambda: rig.wheels_at(4.0), "every wheel at 4 rad/s")
-        driver = rosgraph.graph.nodes.pop("serial_driver").process
-        child = bus_process_of(driver.pid)
-        killed = time.monotonic()
-        driver.kill()
-        driver.wait(timeout=10)
-        while not gone(child) and time.monotonic() - killed < 5.0:
-            time.sleep(0.002)
-        exited = time.monotonic() - killed
-        while np.any(wheels() != 0.0) and time.monotonic() - killed < 5.0:
-            time.sleep(0.002)
-        stopped = time.monotonic() - killed
-        with emulator.lock:
-            trips = {b: board.watchdog_trips for b, board in bus.boards.items()}
+    driver = rosgraph.graph.nodes.pop("serial_driver").process
+    child = bus_process_of(driver.pid)
+    killed = time.monotonic()
+    driver.kill()
+    driver.wait(timeout=10)
+    while not gone(child) and time.monotonic() - killed < 5.0:
+        time.sleep(0.002)
+    exited = time.monotonic() - killed
+    stopped = boards_here.stopped_after(killed)
     assert gone(child), "the bus process exited"
-    assert np.all(wheels() == 0.0)
+    assert np.all(boards_here.wheels() == 0.0)
     # Exited once it had sent the stop: the wheels then ramp down on the boards.
     assert exited <= JITTER, f"the bus process exited {exited:.3f} s after the driver"
-    assert stopped <= stop_time(4.0) + JITTER, f"stopped after {stopped:.3f} s"
+    assert stopped <= stop_time(BoardsHere.RATE) + JITTER, f"stopped after {stopped:.3f} s"
+    trips = {b: trips for b, (trips, _) in boards_here.boards().items()}
     assert trips == dict.fromkeys(BOARDS, 0), "stopped by command, not by the watchdogs"
 
 
