@@ -18,6 +18,7 @@ the node, replies from the child; `reports`: from the child, sent without blocki
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import os
 import pickle
@@ -92,6 +93,9 @@ class BusProcess:
         Raises what BusMaster.identify raises (OSError when the port cannot be opened,
         BoardVersionError), and OSError when the child does not start or answer.
         """
+        if "://" not in config.port and not os.path.exists(config.port):
+            # Not worth a process: autostart tries every second until the adapter is plugged in.
+            raise FileNotFoundError(errno.ENOENT, "no such serial port", config.port)
         self.board_ids = tuple(config.board_ids)
         self._control, child_control = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         self._reports, child_reports = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)

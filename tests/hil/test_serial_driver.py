@@ -341,6 +341,26 @@ def test_a_driver_killed_alone_leaves_its_bus_process_to_stop_the_wheels(
     assert trips == dict.fromkeys(BOARDS, 0), "stopped by command, not by the watchdogs"
 
 
+def test_a_driver_started_before_its_port_exists_takes_it_when_it_comes(
+    rosgraph: RosGraph, tmp_path: Path
+) -> None:
+    """Started before the adapter is plugged in: unconfigured, saying why, and no bus process
+    started for nothing; once the port appears, autostart configures and drives."""
+    link = tmp_path / "bus"
+    rig = Rig(
+        rosgraph, [NodeSpec("fadm_drivers", "serial_driver", {"port": str(link)})], wait_for_states=False
+    )
+    status = rig.wait_status(
+        "serial_driver", lambda s: s["state"] == "unconfigured", "unconfigured while the port is missing"
+    )
+    assert "no such serial port" in status["message"], status["message"]
+    driver = rosgraph.graph.nodes["serial_driver"].process.pid
+    assert not Path(f"/proc/{driver}/task/{driver}/children").read_text().split(), "no bus process"
+    with PtyBoardEmulator(link, EmulatedBus(BOARDS, LIMITS)):
+        rig.drive_until(0.0, 2.0, lambda: rig.wheels_at(2.0), "every wheel at 2 rad/s once the port is there")
+        bus_process_of(driver)
+
+
 def test_a_board_of_another_protocol_version_fails_configure(rosgraph: RosGraph, tmp_path: Path) -> None:
     link = tmp_path / "bus"
     with PtyBoardEmulator(link, EmulatedBus(BOARDS, LIMITS, versions={3: 2})):
