@@ -46,14 +46,10 @@ def test_bag_of_a_goal_becomes_figures(sim_graph: Fadm, tmp_path: Path) -> None:
     # `fadm goal` resends it every RESEND_PERIOD until the controller shows it (slow discovery).
     most_sends = int(ACCEPT_TIMEOUT / RESEND_PERIOD) + 1
     assert counts["/controller/goal"] == 1 and counts.get("/goal_pose", 0) <= most_sends
-    for topic in (
-        "/object_pose",
-        "/cell_commands",
-        "/cell_states",
-        "/ground_truth/object_pose",
-        "/diagnostics",
-    ):
-        assert counts[topic] > 10
+    for topic in ("/object_pose", "/cell_commands", "/cell_states", "/ground_truth/object_pose"):
+        assert counts[topic] > 10, counts
+    # Once a second of wall time from the sim and from the controller, however short the run.
+    assert counts["/diagnostics"] >= 2, counts
 
     result = sim_graph.run("plot", str(bag), "-o", str(tmp_path / "png"))
     assert result.returncode == 0, result.stderr
