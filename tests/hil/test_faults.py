@@ -42,6 +42,15 @@ HOLD = 1.0  # s a stop is kept before it is lifted, to see that nothing moves me
 WATCHDOG = DRIVER.watchdog_ms / 1000.0  # s
 
 
+def stopped_by_the_watchdogs(rig: Rig, since: float) -> tuple[float, float, float]:
+    """Wait for the boards' watchdogs to stop every wheel after `since` (wall time, s): when they
+    stood still (ground truth), the peak rate (rad/s) they stopped from, and the bound that stop
+    had to meet: the watchdog, the ramp from that peak, JITTER and any time the host stood still."""
+    stopped = rig.wait_stopped(since, "the boards' watchdogs stopping every wheel", rig.truth)
+    peak = rig.peak_wheel_rate(since, stopped, rig.truth)
+    return stopped, peak, WATCHDOG + stop_time(peak) + JITTER + rig.frozen(since, stopped)
+
+
 def test_estop_a_killed_driver_and_an_unplugged_port_stop_every_wheel_and_the_loop_recovers(
     rosgraph: RosGraph, tmp_path: Path
 ) -> None:
@@ -85,9 +94,7 @@ def test_estop_a_killed_driver_and_an_unplugged_port_stop_every_wheel_and_the_lo
     tripped = rig.watchdog_trips(time.time())
     loop.disturb(DISTURBANCE)
     killed = rig.kill("serial_driver")
-    stopped = rig.wait_stopped(killed, "the boards' watchdogs stopping every wheel", rig.truth)
-    peak = rig.peak_wheel_rate(killed, stopped, rig.truth)
-    bound = WATCHDOG + stop_time(peak) + JITTER + rig.frozen(killed, stopped)
+    stopped, peak, bound = stopped_by_the_watchdogs(rig, killed)
     time.sleep(HOLD)
     restarted = time.time()
     rig.start("serial_driver")
@@ -113,9 +120,7 @@ def test_estop_a_killed_driver_and_an_unplugged_port_stop_every_wheel_and_the_lo
     response = rig.call(Trigger, "/board_emulator/disconnect", Trigger.Request())
     assert response.success, response.message
     gone = time.time()
-    stopped = rig.wait_stopped(unplugged, "the boards' watchdogs stopping every wheel", rig.truth)
-    peak = rig.peak_wheel_rate(unplugged, stopped, rig.truth)
-    bound = WATCHDOG + stop_time(peak) + JITTER + rig.frozen(unplugged, stopped)
+    stopped, peak, bound = stopped_by_the_watchdogs(rig, unplugged)
     back = unplugged + outage  # the port is back no earlier than this
     reconnected = rig.wait_reported(back, "the driver reading every board again")
     reconnect_bound = REOPEN_INTERVAL_S + JITTER + rig.frozen(back, reconnected)
