@@ -295,6 +295,11 @@ class BusMaster:
             raise ValueError(f"expected {len(self.board_ids)} steer and wheel_rate values")
         self._command = (steer_array, wheel_array, self.clock())  # one assignment: atomic
 
+    def stop_wheels(self) -> None:
+        """`command` every wheel to stop, steering held at its last good command."""
+        count = len(self.board_ids)
+        self.command(np.full(count, math.nan), np.zeros(count))
+
     def cycle(self) -> CycleReport:
         """One bus cycle: SYNC_WRITE of the current commands, every board's State back."""
         return self._poll(write=True)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import math
 import os
 import pickle
 import select
@@ -133,18 +132,20 @@ class BusProcess:
 
     def command(self, steer: ArrayLike, wheel_rate: ArrayLike) -> None:
         """BusMaster.command in the child: per board, in `board_ids` order; a cycle follows at once."""
-        message = _dumps(("command", np.asarray(steer, dtype=float), np.asarray(wheel_rate, dtype=float)))
+        self._send(("command", np.asarray(steer, dtype=float), np.asarray(wheel_rate, dtype=float)))
+
+    def _send(self, message: tuple[object, ...]) -> None:
+        """A request without a reply, never waiting: one the child has no room for is dropped."""
         try:
-            self._control.send(message, socket.MSG_DONTWAIT)
+            self._control.send(_dumps(message), socket.MSG_DONTWAIT)
         except BlockingIOError:
             self.dropped_commands += 1
         except OSError:  # the child is gone: `reports` ends and says so
             return
 
     def stop_wheels(self) -> None:
-        """Every wheel commanded to stop, steering held."""
-        count = len(self.board_ids)
-        self.command(np.full(count, math.nan), np.zeros(count))
+        """BusMaster.stop_wheels in the child; a cycle follows at once."""
+        self._send(("stop_wheels",))
 
     def estop(self) -> tuple[bool, dict[int, BoardStats]]:
         """Every wheel commanded to stop, then BusMaster.estop; its outcome and the boards' stats."""
@@ -223,18 +224,15 @@ def _take_requests(master: BusMaster, control: socket.socket) -> bool:
         kind, *args = pickle.loads(data)
         if kind == "command":
             master.command(*args)
+        elif kind == "stop_wheels":
+            master.stop_wheels()
         elif kind == "estop":
-            _stop_wheels(master)
+            master.stop_wheels()
             control.sendall(_dumps((master.estop(), master.stats)))
         elif kind == "clear":
             control.sendall(_dumps((master.clear(), master.stats)))
         else:
             return False
-
-
-def _stop_wheels(master: BusMaster) -> None:
-    count = len(master.board_ids)
-    master.command(np.full(count, math.nan), np.zeros(count))
 
 
 def main(argv: list[str]) -> int:
@@ -265,7 +263,7 @@ def main(argv: list[str]) -> int:
         with contextlib.suppress(OSError):
             reports.sendall(_dumps(BusFailure(repr(exc))))
         raise
-    _stop_wheels(master)
+    master.stop_wheels()
     master.cycle()
     master.close()
     return 0
