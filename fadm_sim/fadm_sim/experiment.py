@@ -182,8 +182,8 @@ def run_experiment(
     with Graph(env, echo=echo, log_path=log_path) as graph:
         probe = Probe(int(env["ROS_DOMAIN_ID"]), name="experiment")
         try:
-            truth = probe.subscribe(PoseStamped, "ground_truth/object_pose", RECORD_QOS)
-            measured = probe.subscribe(PoseStamped, "object_pose", RECORD_QOS)
+            truth = probe.record(PoseStamped, "ground_truth/object_pose", RECORD_QOS)
+            measured = probe.record(PoseStamped, "object_pose", RECORD_QOS)
             accepted = probe.subscribe(PoseStamped, "controller/goal", LATCHED_QOS)
             goal_pub = probe.publisher(PoseStamped, "goal_pose", GOAL_QOS)
             teleport_pub = probe.publisher(PoseStamped, "sim/set_object_pose", 10)
