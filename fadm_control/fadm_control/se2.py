@@ -7,12 +7,17 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+_TWO_PI = 2.0 * math.pi
+_BELOW_TWO_PI = math.nextafter(_TWO_PI, 0.0)
+
 
 def wrap_angle(angle: ArrayLike) -> NDArray[np.float64]:
     """Angle(s) in rad wrapped to (-pi, pi], as REP 103 asks."""
-    wrapped = np.pi - np.remainder(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
-    # remainder can round up to exactly 2 pi for a tiny negative argument, giving -pi.
-    return np.asarray(np.where(wrapped <= -np.pi, np.pi, wrapped))
+    # remainder can round up to exactly 2 pi for a tiny negative argument, which would give -pi;
+    # the double below it gives -pi + 9e-16 instead, the nearer answer. Four ufunc calls: the
+    # simulator wraps every cell's steering three times a step.
+    turned = np.remainder(np.pi - np.asarray(angle, dtype=float), _TWO_PI)
+    return np.asarray(np.pi - np.minimum(turned, _BELOW_TWO_PI))
 
 
 def wrap_scalar(angle: float) -> float:

@@ -70,7 +70,7 @@ class CellActuators:
         array = np.asarray(value, dtype=float)
         if array.shape != (self.count,):
             raise ValueError(f"{name} must have shape ({self.count},), got shape {array.shape}")
-        if not np.all(np.isfinite(array)):
+        if not np.isfinite(array).all():
             # A NaN here would poison the state for good; filtering "no command" is the caller's job.
             raise ValueError(f"{name} must be finite (filter NaN 'no command' fields before calling)")
         return array
@@ -86,22 +86,28 @@ class CellActuators:
         """
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt must be finite and > 0, got {dt!r}")
-        steer_target = self._target(steer_target, "steer_target")
-        wheel_rate_target = self._target(wheel_rate_target, "wheel_rate_target")
+        self.checked_step(
+            dt,
+            self._target(steer_target, "steer_target"),
+            self._target(wheel_rate_target, "wheel_rate_target"),
+        )
+
+    def checked_step(self, dt: float, steer_target: NDArray, wheel_rate_target: NDArray) -> None:
+        """`step` for a caller whose `dt` is finite and > 0 and whose targets are finite (count,)
+        float arrays already: the simulator, which builds them itself every step."""
         limits = self.limits
 
         # wrap_angle maps an error of exactly pi to +pi, so a half-turn goes counter-clockwise.
-        steer_move = np.clip(
-            wrap_angle(steer_target - self.steer_angle),
-            -limits.steer_rate_max * dt,
-            limits.steer_rate_max * dt,
-        )
+        # Clipped by minimum and maximum: np.clip costs twice as much on a few cells.
+        turn_max = limits.steer_rate_max * dt
+        steer_move = np.minimum(np.maximum(wrap_angle(steer_target - self.steer_angle), -turn_max), turn_max)
         self.steer_angle = wrap_angle(self.steer_angle + steer_move)
         self.steer_rate = steer_move / dt
 
-        wanted = np.clip(wheel_rate_target, -limits.wheel_rate_max, limits.wheel_rate_max)
+        rate_max = limits.wheel_rate_max
+        wanted = np.minimum(np.maximum(wheel_rate_target, -rate_max), rate_max)
         accel_step = limits.wheel_accel_max * dt
-        new_rate = self.wheel_rate + np.clip(wanted - self.wheel_rate, -accel_step, accel_step)
+        new_rate = self.wheel_rate + np.minimum(np.maximum(wanted - self.wheel_rate, -accel_step), accel_step)
         self.wheel_angle = self.wheel_angle + 0.5 * (self.wheel_rate + new_rate) * dt
         self.wheel_rate = new_rate
 

@@ -122,7 +122,7 @@ class Camera:
         if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t):
             raise ValueError(f"t must be a finite number of seconds, got {t!r}")
         pose = np.array(true_pose, dtype=float)
-        if pose.shape != (3,) or not np.all(np.isfinite(pose)):
+        if pose.shape != (3,) or not np.isfinite(pose).all():
             raise ValueError(f"true_pose must be 3 finite numbers (x, y, yaw), got {true_pose!r}")
         if t < self._last_time:
             raise ValueError(f"time went backwards: {t} s after {self._last_time} s")
@@ -146,13 +146,14 @@ class Camera:
         """True pose at `exposure`, between the last observation and this one (at `t`)."""
         span = t - self._last_time
         share = 1.0 if span <= 0.0 else min(max((exposure - self._last_time) / span, 0.0), 1.0)
-        last = self._last_pose
-        turn = wrap_scalar(float(pose[2] - last[2]))
+        # Plain floats: a dozen operations on numpy scalars cost more than the rest of the frame.
+        (x, y, yaw), (last_x, last_y, last_yaw) = pose.tolist(), self._last_pose.tolist()
+        turn = wrap_scalar(yaw - last_yaw)
         return np.array(
             [
-                last[0] + share * (pose[0] - last[0]),
-                last[1] + share * (pose[1] - last[1]),
-                wrap_scalar(float(last[2]) + share * turn),
+                last_x + share * (x - last_x),
+                last_y + share * (y - last_y),
+                wrap_scalar(last_yaw + share * turn),
             ]
         )
 

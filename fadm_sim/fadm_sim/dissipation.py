@@ -228,9 +228,15 @@ def _minimise(
             rows = np.vstack([rows, free])
             speeds = np.concatenate([speeds, np.zeros(free.shape[0])])
             gram = (rows.T @ rows).tolist()
-        inverse = _inverse3(gram)
-        moment = (rows.T @ speeds).tolist()
-        x = np.array([sum(inverse[i][j] * moment[j] for j in range(3)) for i in range(3)])
+        (i0, i1, i2) = _inverse3(gram)
+        m0, m1, m2 = (rows.T @ speeds).tolist()
+        x = np.array(
+            [
+                i0[0] * m0 + i0[1] * m1 + i0[2] * m2,
+                i1[0] * m0 + i1[1] * m1 + i1[2] * m2,
+                i2[0] * m0 + i2[1] * m1 + i2[2] * m2,
+            ]
+        )
         residual = rows @ x - speeds
         if float(np.abs(residual[:real]).max()) <= COMPATIBLE_TOLERANCE * scale:
             return L1Solution(x, 0.0, dual, 0.0, True, 0, ())
@@ -289,7 +295,7 @@ def _start_basis(start: Sequence[int] | None, kept: NDArray, rows: NDArray) -> l
         basis = position.tolist()
     vertex = rows[basis].tolist()
     # Accept only a well-conditioned vertex: |det| against the product of the row lengths.
-    lengths = math.prod(math.sqrt(sum(v * v for v in row)) for row in vertex)
+    lengths = math.hypot(*vertex[0]) * math.hypot(*vertex[1]) * math.hypot(*vertex[2])
     return basis if abs(_det3(vertex)) > 1e-9 * lengths else None
 
 
@@ -303,8 +309,8 @@ def _free_directions(rows: NDArray, gram: list[list[float]]) -> NDArray[np.float
     # Lever arms (m) to the scale of the unit columns, so that "free" means the same for
     # rotation as for translation, whatever the size of the object.
     lever = math.sqrt(gram[2][2] / count) or 1.0
-    units = np.array([1.0, 1.0, 1.0 / lever])
-    scaled = [[gram[i][j] * units[i] * units[j] for j in range(3)] for i in range(3)]
+    unit = (1.0, 1.0, 1.0 / lever)
+    scaled = [[gram[i][j] * unit[i] * unit[j] for j in range(3)] for i in range(3)]
     trace = scaled[0][0] + scaled[1][1] + scaled[2][2]
     # Every pivot above 1e-8 trace bounds the smallest eigenvalue by det / trace^2 >= 1e-24 trace,
     # so every singular value is above 1e-12 of the largest.
@@ -313,6 +319,7 @@ def _free_directions(rows: NDArray, gram: list[list[float]]) -> NDArray[np.float
     # Singular values resolve what the Gram matrix squares away; zero rows pad fewer than three
     # rows so that every direction gets its singular value.
     padded = rows if count >= 3 else np.vstack([rows, np.zeros((3 - count, 3))])
+    units = np.array(unit)
     _, singular, directions = np.linalg.svd(padded * units, full_matrices=False)
     free = directions[singular <= RANK_TOLERANCE * float(singular[0])] * units
     if free.shape[0] == 0:
@@ -445,8 +452,9 @@ def _walk(
     while True:
         # Three numbers: plain floats cost less than three more array operations.
         basic_dual = [-u for u in ((side @ rows) @ edges).tolist()]
-        leaving = max(range(3), key=lambda i: abs(basic_dual[i]))
-        surplus = abs(basic_dual[leaving]) - 1.0
+        excess = [abs(u) for u in basic_dual]
+        leaving = excess.index(max(excess))  # the first of equals
+        surplus = excess[leaving] - 1.0
         if surplus <= DUAL_TOLERANCE or pivots == limit or stalls == stall:
             if pivots:
                 x = edges @ target[basis]
@@ -459,9 +467,11 @@ def _walk(
         # Rows heading for zero: crossing one flips its sign and raises D's slope by 2 |slope_j|.
         ahead = (side * slope < 0.0).nonzero()[0]
         distance = np.maximum(-residual[ahead] / slope[ahead], 0.0)
-        order = np.argsort(distance, kind="stable")
+        # Array methods, and a count for the search: numpy's functions cost twice as much on
+        # a few rows, where the walk spends most of a simulator step.
+        order = distance.argsort(kind="stable")
         crossed = ahead[order]
-        stop = int(np.searchsorted(np.cumsum(size[crossed]), 0.5 * surplus))
+        stop = int(np.count_nonzero(size[crossed].cumsum() < 0.5 * surplus))
         if stop >= crossed.size:
             # Only rounding can end here (D grows without bound along every edge).
             return _Walk(False, False, basis, side, edges @ target[basis], residual, basic_dual, pivots)
@@ -475,9 +485,8 @@ def _walk(
         residual[entering] = 0.0
         # Swap row `leaving` of the basis for `entering`: the edges update by one outer product.
         change = rows[entering] @ edges
-        edges -= (edges[:, leaving, None] / change[leaving]) * (change - _UNIT[leaving])
+        column = edges[:, leaving] / change[leaving]
+        change[leaving] -= 1.0
+        edges -= np.multiply.outer(column, change)
         basis[leaving] = entering
         pivots += 1
-
-
-_UNIT = np.eye(3)

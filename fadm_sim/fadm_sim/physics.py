@@ -39,7 +39,7 @@ def integrate_twist(pose: NDArray, twist: NDArray, dt: float) -> NDArray[np.floa
     [(1 - cos q) / q, sin q / q]], q = omega dt: the SE(2) exponential of the body twist,
     written in `table` (V commutes with the rotation).
     """
-    vx, vy, omega = (float(v) for v in twist)
+    (vx, vy, omega), (x, y, yaw) = twist.tolist(), pose.tolist()
     turn = omega * dt
     if turn == 0.0:
         along, across = 1.0, 0.0
@@ -47,11 +47,7 @@ def integrate_twist(pose: NDArray, twist: NDArray, dt: float) -> NDArray[np.floa
         # 2 sin^2(q/2) is 1 - cos q without its cancellation at small q.
         along, across = math.sin(turn) / turn, 2.0 * math.sin(0.5 * turn) ** 2 / turn
     return np.array(
-        [
-            float(pose[0]) + (along * vx - across * vy) * dt,
-            float(pose[1]) + (across * vx + along * vy) * dt,
-            _wrapped(float(pose[2]) + turn),
-        ]
+        [x + (along * vx - across * vy) * dt, y + (across * vx + along * vy) * dt, _wrapped(yaw + turn)]
     )
 
 

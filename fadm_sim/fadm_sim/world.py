@@ -148,7 +148,7 @@ class Simulation:
             timed_out = self.time - self._commanded_at > self.config.command_timeout
             # As the boards' watchdog would: a stale command stops the wheel and holds the steering.
             wheel_target = np.where(timed_out, 0.0, self.wheel_rate_target)
-            self.actuators.step(dt, self.steer_target, wheel_target)
+            self.actuators.checked_step(dt, self.steer_target, wheel_target)
             direction = self.actuators.rolling_direction()
             rim_speed = self.actuators.rim_speed(wheel_radius)
         else:
