@@ -19,6 +19,7 @@ The two agree when the object's centre is at the `table` origin or e_theta = 0.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -118,6 +119,10 @@ class CellCommands:
 # Cells per block: the dozen scratch arrays of a block stay in the CPU's L2 cache, so that
 # at 10^6 cells the work is arithmetic, not memory traffic.
 BLOCK = 8192
+# Up to this many cells the mapping runs on plain floats (`_map_cells`): numpy's fixed cost per
+# call is then most of the work, and more so when the process has been idle (bench/cold_cpu.py).
+# A 3x3 table maps in half the time; at 16 cells the two are even, beyond it numpy is faster.
+FEW_CELLS = 16
 
 
 class CommandMapper:
@@ -172,6 +177,8 @@ class CommandMapper:
         law: str,
     ) -> CellCommands:
         """Setpoints for the target motion of `law` (see `cell_velocities`)."""
+        if cell_x.size <= FEW_CELLS:
+            return self.from_velocities(*cell_velocities(cell_x, cell_y, pose, goal, gains, law))
         steer = np.empty_like(cell_x)
         rim = np.empty_like(cell_x)
         fastest = 0.0
@@ -186,6 +193,8 @@ class CommandMapper:
 
     def from_velocities(self, vx: FloatArray, vy: FloatArray) -> CellCommands:
         """Setpoints for given per-cell velocities (m/s)."""
+        if vx.size <= FEW_CELLS:
+            return self._map_cells(vx.tolist(), vy.tolist())
         steer = np.empty_like(vx)
         rim = np.empty_like(vx)
         fastest = 0.0
@@ -232,6 +241,29 @@ class CommandMapper:
         np.divide(ux, speed, out=cos, where=moving)
         np.divide(uy, speed, out=sin, where=moving)
         return float(speed.max()) if width else 0.0
+
+    def _map_cells(self, vx: list[float], vy: list[float]) -> CellCommands:
+        """`_map_block`'s rules for every cell, one at a time on floats (for up to FEW_CELLS cells):
+        the same operations in the same order, so the same results but for atan2, which numpy
+        computes with vectorised code of its own (they may differ in the last bit)."""
+        previous, cos, sin = self.steer_angle.tolist(), self._cos.tolist(), self._sin.tolist()
+        steer, rim = previous.copy(), [0.0] * len(vx)
+        fastest = 0.0
+        for k, (x, y) in enumerate(zip(vx, vy, strict=True)):
+            dot = x * cos[k] + y * sin[k]
+            speed = math.sqrt(x * x + y * y)
+            fastest = max(fastest, speed)
+            if speed < self.steer_hold_speed:
+                rim[k] = dot
+                continue
+            sign = -1.0 if dot < 0.0 else 1.0
+            ux, uy = x * sign, y * sign
+            angle = math.atan2(uy, ux)
+            steer[k] = math.pi if angle <= -math.pi else angle
+            rim[k] = speed * sign
+            cos[k], sin[k] = ux / speed, uy / speed
+        self._cos, self._sin = np.array(cos), np.array(sin)
+        return self._finish(np.array(steer), np.array(rim), fastest)
 
     def _finish(self, steer: FloatArray, rim: FloatArray, fastest: float) -> CellCommands:
         self.steer_angle = steer

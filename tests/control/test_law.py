@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from fadm_control.config import CellLayout
 from fadm_control.law import (
     BLOCK,
+    FEW_CELLS,
     CommandMapper,
     Gains,
     cell_velocities,
@@ -205,6 +206,40 @@ def test_blocks_of_a_large_table_agree_with_the_formula() -> None:
     np.testing.assert_array_equal(fast.steer_angle, reference.steer_angle)
     np.testing.assert_array_equal(fast.wheel_rate, reference.wheel_rate)
     assert fast.scale == reference.scale < 1.0
+
+
+@settings(max_examples=200)
+@given(
+    st.lists(st.tuples(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0)), min_size=3, max_size=3),
+    st.floats(-math.pi, math.pi),
+    st.sampled_from([0.0, 1e-3, 0.5]),
+)
+def test_a_few_cells_map_on_floats_exactly_as_in_blocks(
+    velocities: list[tuple[float, float]], steer: float, shrink: float
+) -> None:
+    # A small table maps one cell at a time on floats, a larger one in numpy blocks: over three
+    # updates, cells with the same velocities get the same setpoints from both. Speeds near
+    # zero (`shrink`) exercise the hold, the extra cells stand still and leave the scale alone.
+    small, large = FEW_CELLS, FEW_CELLS + 5
+
+    def mapper(count: int) -> CommandMapper:
+        return CommandMapper(
+            count, steer_hold_speed=1e-3, max_wheel_speed=0.8, wheel_radius=0.03, initial_steer=steer
+        )
+
+    floats, blocks = mapper(small), mapper(large)
+    rng = np.random.default_rng(len(velocities))
+    for vx, vy in velocities:
+        vx_small = rng.uniform(-1.0, 1.0, small) * vx * shrink + vx
+        vy_small = rng.uniform(-1.0, 1.0, small) * vy * shrink + vy
+        pad = np.zeros(large - small)
+        a = floats.from_velocities(vx_small, vy_small)
+        b = blocks.from_velocities(np.concatenate([vx_small, pad]), np.concatenate([vy_small, pad]))
+        # numpy's atan2 is its own vectorised code, math.atan2 the C library's: they may differ
+        # in the last bit (4.4e-16 near pi); everything else is the same arithmetic.
+        np.testing.assert_allclose(a.steer_angle, b.steer_angle[:small], rtol=0.0, atol=1e-15)
+        np.testing.assert_array_equal(a.wheel_rate, b.wheel_rate[:small])
+        assert a.scale == b.scale
 
 
 def test_state_carries_over_between_updates() -> None:
