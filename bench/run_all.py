@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import platform
 import subprocess
@@ -37,8 +38,24 @@ BENCHMARKS: dict[str, tuple[str, list[str], list[str]]] = {
 }
 
 
+def host_speed_ms() -> float:
+    """ms for a fixed piece of plain Python (best of five): the speed of the host at this moment.
+
+    This project's VM runs the same code up to twice as slow at some hours as at others; the
+    figure, taken before and after the benchmarks, tells which kind of hour a set of results had.
+    """
+    best = math.inf
+    for _ in range(5):
+        begin = time.perf_counter()
+        total = 0.0
+        for k in range(200_000):
+            total += math.sqrt(k) * 0.5
+        best = min(best, time.perf_counter() - begin)
+    return best * 1e3
+
+
 def describe_machine() -> dict[str, object]:
-    """Cores, CPU model, versions and load: what the figures were measured on."""
+    """Cores, CPU model, versions, load and host speed: what the figures were measured on."""
     cpu = platform.machine()
     with contextlib.suppress(OSError):
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -51,6 +68,7 @@ def describe_machine() -> dict[str, object]:
         "python": platform.python_version(),
         "numpy": np.__version__,
         "load_average": " ".join(f"{value:.2f}" for value in os.getloadavg()),
+        "host_speed_ms": round(host_speed_ms(), 2),
     }
 
 
@@ -69,7 +87,8 @@ def main() -> int:
         "",
         f"Run {time.strftime('%Y-%m-%d %H:%M:%S')}{' (smoke)' if args.smoke else ''} on "
         f"{machine['cores']} cores, {machine['cpu']}, Python {machine['python']}, numpy {machine['numpy']}, "
-        f"load average {machine['load_average']} at the start.",
+        f"load average {machine['load_average']} at the start; host speed "
+        f"{machine['host_speed_ms']} ms at the start (`host_speed_ms`: less is faster).",
     ]
     failed = []
     for name in args.only or BENCHMARKS:
@@ -100,6 +119,8 @@ def main() -> int:
             run.stdout.strip(),
             "```",
         ]
+    machine["host_speed_ms_at_end"] = round(host_speed_ms(), 2)
+    report.insert(3, f"Host speed at the end: {machine['host_speed_ms_at_end']} ms.")
     (args.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     (args.out / "results.md").write_text("\n".join(report) + "\n")
     print(f"results in {args.out}/results.md and results.json")
