@@ -15,6 +15,11 @@ Three commands on each:
   step can reuse the previous one (a cold start each time: the worst case);
 * `compatible (fast path)`: every wheel on the rigid motion: the least-squares fast path.
 
+And the sim's whole step in its closed loop (`closed loop, whole sim step`, 3x3 only, no
+target): the paper's experiment in one process, `Simulation.step` (actuators, physics, camera)
+driven by the controller's own `Controller.update` on every camera frame, 30 s of sim time with
+config/fadm.yaml's noise: what the `sim` node computes per step, without ROS.
+
 Usage: python bench/physics_step.py [--steps 3000] [--seed 1] [--json PATH]
 """
 
@@ -38,8 +43,17 @@ sys.path[:0] = [str(ROOT / package) for package in ("fadm_control", "fadm_sim", 
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
-from fadm_control.config import CellLayout, ObjectSpec, SharedConfig, read_params_file  # noqa: E402
+from fadm_control.config import (  # noqa: E402
+    CellLayout,
+    ControllerConfig,
+    ObjectSpec,
+    SharedConfig,
+    read_params_file,
+)
+from fadm_control.controller import Controller  # noqa: E402
 from fadm_sim.physics import ObjectPhysics  # noqa: E402
+from fadm_sim.sim_config import SimConfig  # noqa: E402
+from fadm_sim.world import Simulation  # noqa: E402
 
 # s: one step at the sim's physics_rate_hz from config/fadm.yaml
 DT = 1.0 / float(read_params_file(ROOT / "config" / "fadm.yaml", "sim")["physics_rate_hz"])
@@ -123,6 +137,38 @@ def measure(shared: SharedConfig, scenario: Scenario, steps: int) -> dict[str, A
     }
 
 
+def closed_loop(steps: int) -> dict[str, Any]:
+    """`Simulation.step` times (us) along the paper's experiment, the controller answering every
+    frame at once (as in lockstep, command_delay aside)."""
+    sim_params = read_params_file(ROOT / "config" / "fadm.yaml", "sim")
+    sim = Simulation(SimConfig.from_params({**sim_params, "initial_pose": PAPER_START.tolist()}))
+    controller = Controller(
+        ControllerConfig.from_params(read_params_file(ROOT / "config" / "fadm.yaml", "controller"))
+    )
+    controller.set_goal((0.0, 0.0, 0.0))
+    times = np.empty(steps)
+    contacts = np.empty(steps)
+    for step in range(steps):
+        begin = time.perf_counter()
+        tick = sim.step()
+        times[step] = (time.perf_counter() - begin) * 1e6
+        contacts[step] = np.count_nonzero(tick.physics.contacts)
+        for exposure, pose in tick.frames:
+            controller.set_pose((float(pose[0]), float(pose[1]), float(pose[2])), exposure, tick.time)
+            commands = controller.update(tick.time).commands
+            sim.command(commands.steer_angle, commands.wheel_rate, sim.command_effective_time(exposure))
+    p10, median, p90 = np.percentile(times, [10, 50, 90])
+    return {
+        "steps": steps,
+        "contacts_mean": float(contacts.mean()),
+        "supported_share": 1.0,
+        "median_us": float(median),
+        "p10_us": float(p10),
+        "p90_us": float(p90),
+        "mean_us": float(times.mean()),
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -142,6 +188,8 @@ def main() -> int:
             for name, scenario in scenarios(cells, rng).items():
                 result = measure(shared, scenario, steps)
                 rows.append({"table": table, "cells": shared.layout.count, "command": name, **result})
+        loop = closed_loop(args.steps)
+        rows.append({"table": "3x3 testbed", "cells": 9, "command": "closed loop, whole sim step", **loop})
     finally:
         gc.enable()
 
@@ -149,12 +197,14 @@ def main() -> int:
     header = ("table", "command", "contacts", "median us", "p10 us", "p90 us", "target")
     print("{:13} {:24} {:>8} {:>10} {:>8} {:>8} {:>7}".format(*header))
     for row in rows:
-        target = TARGETS_US[row["table"]]
+        # The target is the physics step's; the whole sim step has none.
+        target = None if row["command"].startswith("closed loop") else TARGETS_US[row["table"]]
         row["target_us"] = target
-        row["target_met"] = row["median_us"] <= target
+        row["target_met"] = None if target is None else row["median_us"] <= target
+        verdict = "-" if target is None else "met" if row["target_met"] else "MISSED"
         print(
             f"{row['table']:13} {row['command']:24} {row['contacts_mean']:8.1f} {row['median_us']:10.1f} "
-            f"{row['p10_us']:8.1f} {row['p90_us']:8.1f} {'met' if row['target_met'] else 'MISSED':>7}"
+            f"{row['p10_us']:8.1f} {row['p90_us']:8.1f} {verdict:>7}"
         )
     if args.json:
         args.json.write_text(json.dumps({"dt": DT, "results": rows}, indent=2) + "\n")
