@@ -2,7 +2,8 @@
 
 Prints, per law and repeat, the sim time and the wall time from the sim's clock starting to
 move to the end, their ratio (the real-time factor), the start-up before it (DDS discovery) and
-the CPU seconds of each node; the median real-time factor is the figure the README quotes.
+the CPU seconds of each node and of the recorder (this process, which records the poses); the
+median real-time factor is the figure the README quotes.
 
     python bench/sim_graph.py [--repeats 3] [--duration 30] [--json PATH]
 """
@@ -25,8 +26,11 @@ def main() -> int:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     runs = []
-    print("| law | run | sim (s) | wall (s) | real-time factor | start-up (s) | CPU sim (s) | CPU ctrl (s) |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
+    print(
+        "| law | run | sim (s) | wall (s) | real-time factor | start-up (s) "
+        "| CPU sim (s) | CPU ctrl (s) | CPU recorder (s) |"
+    )
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for law in args.laws:
         for repeat in range(args.repeats):
             result = run_experiment(PAPER_START, PAPER_GOAL, law, args.duration)
@@ -35,7 +39,8 @@ def main() -> int:
             print(
                 f"| {law} | {repeat + 1} | {result.timed_sim_time:.1f} | {result.wall_time:.2f} | "
                 f"{result.real_time_factor:.1f} | {result.startup_time:.2f} | "
-                f"{cpu.get('sim', float('nan')):.2f} | {cpu.get('controller', float('nan')):.2f} |",
+                f"{cpu.get('sim', float('nan')):.2f} | {cpu.get('controller', float('nan')):.2f} | "
+                f"{cpu.get('recorder', float('nan')):.2f} |",
                 flush=True,
             )
     factors = [run["real_time_factor"] for run in runs]

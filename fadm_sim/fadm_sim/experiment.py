@@ -68,7 +68,8 @@ class Result:
     timed_sim_time: float
     startup_time: float
     tolerance: tuple[float, float]  # (m, rad) used for the settling time
-    # CPU s per node, from the start of sim time to the end
+    # CPU s per node, from the start of sim time to the end; "recorder": this process, which
+    # records the poses (the graph's third user of the two cores)
     cpu_seconds: dict[str, float] = field(default_factory=dict)
     mode: str = "sim"  # or "HIL": hardware in the loop
 
@@ -211,6 +212,7 @@ def run_experiment(
             graph.wait(started.done, 30.0, "the sim to start")
             unpaused = time.monotonic()
             cpu_start = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
+            recorder_start = time.process_time()
             # (wall time, sim time) when the sim's clock was first seen moving, and at the end
             timed: list[tuple[float, float]] = []
 
@@ -229,6 +231,7 @@ def run_experiment(
             graph.wait(finished, wall_timeout or 60.0 + 2.0 * duration, f"{duration:g} s of sim time")
             (moving, sim_from), (end, sim_to) = timed[0], timed[-1]
             cpu_end = {name: node.cpu_seconds() for name, node in graph.nodes.items()}
+            cpu_end["recorder"], cpu_start["recorder"] = time.process_time(), recorder_start
             cpu = {
                 name: end - began
                 for name, end in cpu_end.items()
