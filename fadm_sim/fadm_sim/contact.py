@@ -78,11 +78,11 @@ class Footprint:
         if np.any(turns <= 0.0):
             raise ValueError("vertices must form a convex polygon, counter-clockwise")
         self.vertices = corners
-        # For a counter-clockwise polygon the outward normal of edge e is (e_y, -e_x).
+        # For a counter-clockwise polygon the outward normal of edge e is (e_y, -e_x); a point q
+        # of the body frame is inside when normals @ q <= offsets, edge by edge.
         normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-        # Plain floats: a footprint has a handful of edges, and posing them is scalar work.
-        self._normals: list[tuple[float, float]] = [(float(nx), float(ny)) for nx, ny in normals]
-        self._offsets: list[float] = np.einsum("ij,ij->i", normals, corners).tolist()
+        self._normals_t = normals.T.copy()  # (2, k)
+        self._offsets = np.einsum("ij,ij->i", normals, corners)
 
     def covers(self, points: NDArray, pose: NDArray) -> NDArray[np.bool_]:
         """(n,) bool: which of `points` ((n, 2), m, `table`) lie in the footprint posed at `pose`.
@@ -92,9 +92,9 @@ class Footprint:
         """
         x, y, yaw = pose.tolist()
         cos, sin = math.cos(yaw), math.sin(yaw)
-        normals = [(nx * cos - ny * sin, nx * sin + ny * cos) for nx, ny in self._normals]
-        offsets = [d + nx * x + ny * y for d, (nx, ny) in zip(self._offsets, normals, strict=True)]
-        return (points @ np.array(normals).T <= offsets).all(axis=1)
+        # The normals in `table`, as columns: R @ normals.T, R the rotation by yaw.
+        turned = np.array([[cos, -sin], [sin, cos]]) @ self._normals_t
+        return ((points - (x, y)) @ turned <= self._offsets).all(axis=1)
 
 
 @dataclass(frozen=True)

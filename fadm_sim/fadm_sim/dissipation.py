@@ -216,8 +216,10 @@ def _minimise(
     rows = a * w[:, None]
     speeds = b * w
     scale = float(np.abs(speeds).max())
-    basis = _start_basis(start, kept, rows)
-    if basis is not None:
+    warm = _start_basis(start, kept, rows)
+    edges = None
+    if warm is not None:
+        basis, edges = warm
         # A non-singular vertex proves the rows constrain every direction: no pinning needed.
         side = np.ones(real) if signs is None else np.where(signs < 0.0, -1.0, 1.0)
     else:
@@ -244,7 +246,7 @@ def _minimise(
 
     # A walk stalled (not moving) for more pivots than there are rows is taken to cycle.
     limit, stall = 8 * speeds.size + 20, speeds.size
-    walk = _walk(rows, speeds, basis, side, scale, limit, stall)
+    walk = _walk(rows, speeds, basis, side, scale, limit, stall, edges)
     pivots = walk.pivots
     if not walk.certified:
         # Stalled on degenerate vertices: choose the vertex with the perturbed speeds, where
@@ -279,8 +281,11 @@ def _tie_break(size: int) -> NDArray[np.float64]:
     return shift
 
 
-def _start_basis(start: Sequence[int] | None, kept: NDArray, rows: NDArray) -> list[int] | None:
-    """`start` as positions among the kept rows, if it names three independent kept rows."""
+def _start_basis(
+    start: Sequence[int] | None, kept: NDArray, rows: NDArray
+) -> tuple[list[int], NDArray[np.float64]] | None:
+    """`start` as positions among the kept rows, if it names three independent kept rows, with
+    the vertex's edge directions (see `_walk`): the start's check has the vertex in hand."""
     if start is None or len(start) != 3:
         return None
     if int(kept[-1]) + 1 == kept.size:
@@ -296,7 +301,8 @@ def _start_basis(start: Sequence[int] | None, kept: NDArray, rows: NDArray) -> l
     vertex = rows[basis].tolist()
     # Accept only a well-conditioned vertex: |det| against the product of the row lengths.
     lengths = math.hypot(*vertex[0]) * math.hypot(*vertex[1]) * math.hypot(*vertex[2])
-    return basis if abs(_det3(vertex)) > 1e-9 * lengths else None
+    det = _det3(vertex)
+    return (basis, np.array(_inverse3(vertex, det))) if abs(det) > 1e-9 * lengths else None
 
 
 def _free_directions(rows: NDArray, gram: list[list[float]]) -> NDArray[np.float64] | None:
@@ -347,10 +353,12 @@ def _det3(m: list[list[float]]) -> float:
     )
 
 
-def _inverse3(m: list[list[float]]) -> list[list[float]]:
-    """Inverse of a non-singular 3x3 matrix by its adjugate: a tenth of np.linalg.inv's cost here."""
+def _inverse3(m: list[list[float]], det: float | None = None) -> list[list[float]]:
+    """Inverse of a non-singular 3x3 matrix by its adjugate (`det`: its determinant, when known):
+    a tenth of np.linalg.inv's cost here."""
     (a, b, c), (d, e, f), (g, h, i) = m
-    det = _det3(m)
+    if det is None:
+        det = _det3(m)
     return [
         [(e * i - f * h) / det, (c * h - b * i) / det, (b * f - c * e) / det],
         [(f * g - d * i) / det, (a * i - c * g) / det, (c * d - a * f) / det],
@@ -429,17 +437,26 @@ class _Walk:
 
 
 def _walk(
-    rows: NDArray, target: NDArray, basis: list[int], side: NDArray, scale: float, limit: int, stall: int
+    rows: NDArray,
+    target: NDArray,
+    basis: list[int],
+    side: NDArray,
+    scale: float,
+    limit: int,
+    stall: int,
+    edges: NDArray | None = None,
 ) -> _Walk:
     """Simplex pivots from the vertex `basis` until its dual certificate holds.
 
     `side` gives, for rows whose residual is zero at the vertex, the sign it is taken to have
     (the others take their residual's sign); basic rows hold 0. Gives up, uncertified, after
     `limit` pivots or `stall` pivots that do not move (degenerate vertices can cycle).
+    `edges`: the vertex's edge directions, when the caller has them (updated in place).
     """
     basis = list(basis)
     # Columns of `edges` are the vertex's edge directions: rows[basis] @ edges = identity.
-    edges = np.array(_inverse3(rows[basis].tolist()))
+    if edges is None:
+        edges = np.array(_inverse3(rows[basis].tolist()))
     x = edges @ target[basis]
     residual = rows @ x - target
     residual[basis] = 0.0
