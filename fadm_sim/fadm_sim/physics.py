@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from fadm_control.config import SharedConfig
 from fadm_control.se2 import wrap_scalar
-from fadm_sim.contact import ContactModel, as_pose
+from fadm_sim.contact import ContactModel, Support, as_pose
 from fadm_sim.dissipation import checked_object_twist
 
 
@@ -85,8 +85,16 @@ class ObjectPhysics:
         # next step's solver starts from that vertex (between small steps the wheels that pin
         # the motion rarely change), taking zero residuals to have the signs of that dual.
         self._contacts = b""
+        self._support: Support | None = None  # at `pose`, once `prepare` has found it
         self._basis: tuple[int, ...] = ()
         self._dual = np.zeros(0)
+
+    def prepare(self) -> None:
+        """Find the contacts and normal forces at the current pose now, for the next `step`: they
+        do not depend on the wheels, so a caller waiting for the wheels' commands (the sim in
+        lockstep) can have them ready, and the step that follows is the shorter."""
+        if self._support is None:
+            self._support = self._contact.checked_support(self.pose)
 
     def step(self, dt: float, rolling_direction: NDArray, rim_speed: NDArray) -> StepResult:
         """Advance `dt` s with every cell's wheel rolling along `rolling_direction` ((n,), rad)
@@ -108,7 +116,9 @@ class ObjectPhysics:
         # One product finds any NaN or infinity in either (inf * 0 is NaN as well).
         if not math.isfinite(float(direction @ speed) + float(direction.sum())):
             raise ValueError("rolling_direction and rim_speed must be finite")
-        support = self._contact.checked_support(self.pose)
+        self.prepare()
+        support, self._support = self._support, None
+        assert support is not None
         if not support.supported:
             self._basis = ()
             return StepResult(

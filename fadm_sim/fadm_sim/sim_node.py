@@ -308,6 +308,9 @@ class SimNode(Node):
                 wall_start, sim_start = time.monotonic(), self.world.time
                 self._follow_wall_clock()
                 continue
+            if unanswered and unanswered[0][0] <= self.world.time + TIME_TOLERANCE:
+                # While the controller thinks, the part of the next step that needs no command.
+                self.world.prepare()
             while unanswered and unanswered[0][0] <= self.world.time + TIME_TOLERANCE:
                 _, stamp, frame = unanswered.popleft()
                 self._await_answer(executor, stamp, frame, stop)

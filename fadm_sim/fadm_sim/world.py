@@ -137,6 +137,11 @@ class Simulation:
         self._commanded_at = np.full(count, -np.inf)
         self._queued.clear()
 
+    def prepare(self) -> None:
+        """Compute now what the next step can compute before its commands are in (see
+        `ObjectPhysics.prepare`); the step gives the same results with or without it."""
+        self.physics.prepare()
+
     def step(self) -> Tick:
         """Advance one physics step of 1 / physics_rate_hz s."""
         while self._queued and self._queued[0][0] <= self.time + TIME_TOLERANCE:
