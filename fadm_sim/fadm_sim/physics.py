@@ -116,9 +116,8 @@ class ObjectPhysics:
         # One product finds any NaN or infinity in either (inf * 0 is NaN as well).
         if not math.isfinite(float(direction @ speed) + float(direction.sum())):
             raise ValueError("rolling_direction and rim_speed must be finite")
-        self.prepare()
-        support, self._support = self._support, None
-        assert support is not None
+        support = self._support if self._support is not None else self._contact.checked_support(self.pose)
+        self._support = None
         if not support.supported:
             self._basis = ()
             return StepResult(

@@ -184,6 +184,24 @@ def test_warm_started_steps_match_fresh_solves() -> None:
     assert np.hypot(physics.pose[0], physics.pose[1]) < 0.05
 
 
+def test_preparing_a_step_changes_nothing_it_computes() -> None:
+    # The sim in lockstep finds the next step's contacts while it waits for the commands: steps
+    # prepared beforehand give exactly the steps computed whole, and a teleport after `prepare`
+    # is not stepped from the old pose's contacts.
+    rng = np.random.default_rng(5)
+    whole, prepared = (ObjectPhysics(SHARED, 0.8, 0.8, [0.4, -0.4, 2.6]) for _ in range(2))
+    for step in range(200):
+        wheels, speed = rng.uniform(-math.pi, math.pi, 9), rng.uniform(-0.2, 0.2, 9)
+        prepared.prepare()
+        if step == 100:
+            whole.teleport([-0.3, 0.2, 1.0])
+            prepared.teleport([-0.3, 0.2, 1.0])
+        a, b = whole.step(0.01, wheels, speed), prepared.step(0.01, wheels, speed)
+        np.testing.assert_array_equal(a.normal_forces, b.normal_forces)
+        np.testing.assert_array_equal(a.twist, b.twist)
+        np.testing.assert_array_equal(whole.pose, prepared.pose)
+
+
 def test_teleport_and_wrapping() -> None:
     physics = ObjectPhysics(SHARED, 0.8, 0.8, [0.0, 0.0, 7.0])
     assert physics.pose[2] == pytest.approx(7.0 - 2 * math.pi)
