@@ -23,7 +23,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.signals import SignalHandlerOptions
 
-from fadm_control.config import ConfigError, load_params_document, node_defaults, refuse_fixed_changes
+from fadm_control.config import (
+    ConfigError,
+    flatten,
+    load_params_document,
+    node_defaults,
+    refuse_fixed_changes,
+)
 
 Config = TypeVar("Config")
 
@@ -109,6 +115,45 @@ def params_files(args: Sequence[str]) -> list[str]:
     return [args[i + 1] for i, arg in enumerate(args[:-1]) if arg == "--params-file"]
 
 
+def given_parameters(args: Sequence[str], node_names: Collection[str]) -> dict[str, str]:
+    """The parameters a command line sets for a node known by `node_names` (its name, its fully
+    qualified name), each with where it is set: its own sections of every `--params-file`, and
+    `-p name:=value` or `-p node:name:=value` for it. `/**` sections are left out: they are
+    meant for many nodes, each taking what it knows.
+    """
+    given: dict[str, str] = {}
+    for path in params_files(args):
+        document = load_params_document(path)
+        for key in node_names:
+            section = document.get(key)
+            if isinstance(section, Mapping) and isinstance(section.get("ros__parameters"), Mapping):
+                given.update(dict.fromkeys(flatten(section["ros__parameters"]), path))
+    for i, arg in enumerate(args[:-1]):
+        if arg in ("-p", "--param") and ":=" in args[i + 1]:
+            target, _, name = args[i + 1].partition(":=")[0].rpartition(":")
+            if not target or target in node_names:
+                given[name] = f"{arg} {args[i + 1]}"
+    return given
+
+
+def refuse_unknown_parameters(node: Node, args: Sequence[str]) -> None:
+    """ConfigError naming every parameter the command line sets for `node` that it does not have:
+    rcl drops them without a word, so a misspelled `k_1` would leave `k1` at its default."""
+    name = node.get_name()
+    names = {name, f"/{name}", node.get_fully_qualified_name()}
+    unknown = {
+        param: where
+        for param, where in given_parameters(args, names).items()
+        if not node.has_parameter(param)
+    }
+    if unknown:
+        listed = "; ".join(f"{param!r} (from {where})" for param, where in sorted(unknown.items()))
+        raise ConfigError(
+            f"{name} has no parameter {listed}: misspelled? Its parameters: "
+            + ", ".join(sorted(cast(dict[str, Parameter], node.get_parameters_by_prefix("")))),
+        )
+
+
 def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int:
     """Init rclpy, spin the node until SIGINT or SIGTERM, then let it stop safely and exit.
 
@@ -134,6 +179,7 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
     node: Node | None = None
     try:
         node = make_node()
+        refuse_unknown_parameters(node, argv)
         executor = SingleThreadedExecutor() if os.environ.get(EXECUTOR_ENV) == "single" else EventsExecutor()
         executor.add_node(node)
         # Everything built so far lives as long as the node: out of the collector's sight, a

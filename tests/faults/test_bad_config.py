@@ -175,7 +175,19 @@ NODE_FILES = [
         values={"actuator.wheel_rate_max": -20.0},
     ),
 ]
-BAD_FILES = EVERY_NODE + CONTROLLER_FILES + NODE_FILES
+# A misspelled name in a node's own section: rcl would drop it silently, and the node run on
+# the default of the parameter that was meant.
+MISSPELLED = [
+    BadFile("controller", "controller has no parameter 'k_1'", "controller", {"k_1": 0.6}),
+    BadFile("sim", "sim has no parameter 'physics_rate'", "sim", {"physics_rate": 100.0}),
+    BadFile(
+        "serial_driver", "serial_driver has no parameter 'baud_rate'", "serial_driver", {"baud_rate": 9600}
+    ),
+    BadFile(
+        "board_emulator", "board_emulator has no parameter 'links'", "board_emulator", {"links": "/tmp/x"}
+    ),
+]
+BAD_FILES = EVERY_NODE + CONTROLLER_FILES + NODE_FILES + MISSPELLED
 
 
 def case_id(case: BadFile) -> str:
