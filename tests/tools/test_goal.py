@@ -44,13 +44,16 @@ def assert_at(fadm: Fadm, goal: tuple[float, float, float]) -> None:
 
 
 def test_goal_wait_reaches_it_showing_progress(sim_graph: Fadm) -> None:
-    result = sim_graph.run("goal", "0.35", "-0.3", "2.4", "--wait", "--timeout", "60")
+    # Across the table from where the sim puts the object (0.4, -0.4, 2.6): seconds of wall time
+    # at the fixture's pace, so that progress lines (one a second) come before the goal is
+    # reached. A goal next to the start was reached within the first second, before any.
+    result = sim_graph.run("goal", "-0.3", "0.3", "0.5", "--wait", "--timeout", "60")
     assert result.returncode == 0, result.stdout + result.stderr
     out = result.stdout
-    assert "goal (0.35 m, -0.3 m, 137.51 deg): accepted as (0.3500, -0.3000, 2.4000)" in out
+    assert f"goal (-0.3 m, 0.3 m, {math.degrees(0.5):g} deg): accepted as (-0.3000, 0.3000, 0.5000)" in out
     assert "distance " in out and " deg to go" in out
     assert "reached in " in out
-    assert_at(sim_graph, (0.35, -0.3, 2.4))
+    assert_at(sim_graph, (-0.3, 0.3, 0.5))
 
 
 def test_goal_in_degrees_and_without_wait(sim_graph: Fadm) -> None:
