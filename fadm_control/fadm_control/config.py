@@ -71,13 +71,19 @@ def read_params_file(path: str | os.PathLike[str], node_name: str) -> dict[str, 
     document = load_params_document(path)
     merged: dict[str, Any] = {}
     for key in ("/**", node_name, f"/{node_name}"):
-        section = document.get(key)
-        if section is None:
-            continue
-        if not isinstance(section, Mapping) or not isinstance(section.get("ros__parameters", {}), Mapping):
-            raise ConfigError(f"{path}: section {key!r} must hold a ros__parameters mapping")
-        merged.update(flatten(section.get("ros__parameters") or {}))
+        merged.update(section_parameters(document, key, path))
     return merged
+
+
+def section_parameters(document: Mapping[str, Any], key: str, path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The flattened ros__parameters of section `key` of a parameters file's `document` read from
+    `path`; empty when there is no such section, ConfigError when it is not a mapping of them."""
+    section = document.get(key)
+    if section is None:
+        return {}
+    if not isinstance(section, Mapping) or not isinstance(section.get("ros__parameters", {}), Mapping):
+        raise ConfigError(f"{path}: section {key!r} must hold a ros__parameters mapping")
+    return flatten(section.get("ros__parameters") or {})
 
 
 def default_config_path() -> Path:

@@ -25,10 +25,10 @@ from rclpy.signals import SignalHandlerOptions
 
 from fadm_control.config import (
     ConfigError,
-    flatten,
     load_params_document,
     node_defaults,
     refuse_fixed_changes,
+    section_parameters,
 )
 
 Config = TypeVar("Config")
@@ -125,9 +125,7 @@ def given_parameters(args: Sequence[str], node_names: Collection[str]) -> dict[s
     for path in params_files(args):
         document = load_params_document(path)
         for key in node_names:
-            section = document.get(key)
-            if isinstance(section, Mapping) and isinstance(section.get("ros__parameters"), Mapping):
-                given.update(dict.fromkeys(flatten(section["ros__parameters"]), path))
+            given.update(dict.fromkeys(section_parameters(document, key, path), path))
     for i, arg in enumerate(args[:-1]):
         if arg in ("-p", "--param") and ":=" in args[i + 1]:
             target, _, name = args[i + 1].partition(":=")[0].rpartition(":")
