@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from fadm_control.law import CommandMapper, Gains, cell_velocities, pose_error, steer_and_speed
+from fadm_core.law import CommandMapper, Gains, cell_velocities, pose_error, steer_and_speed
 
 GAINS = Gains(0.6, 0.6, 0.6)
 POSE, GOAL = (0.4, -0.4, 2.6), (0.0, 0.0, 0.0)

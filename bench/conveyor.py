@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from fadm_control.law import Gains
 from fadm_control.multi_controller import MultiObjectController
 from fadm_control.traffic import Traffic, slot_grid
 from fadm_core.config import CellLayout, Law
+from fadm_core.law import Gains
 from fadm_core.wire import JointStateWire
 
 PITCH = 0.15

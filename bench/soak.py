@@ -54,11 +54,11 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
 from fadm_control.experiment import RECORD_QOS, Pose
-from fadm_control.law import pose_error
 from fadm_control.tools import ToolError
 from fadm_control.tools.goals import DEFAULT_TIMEOUT, Goal, GoalSender
 from fadm_core.config import SharedConfig, node_defaults
 from fadm_core.graph import Graph, GraphError, NodeSpec, RunningNode, isolated_environment, release_domain
+from fadm_core.law import pose_error
 from fadm_core.probe import Probe
 from fadm_core.wire import header_stamp_ns
 from fadm_sim.contact import ContactModel

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fadm_control.law import CellSetpoints, CommandMapper, Gains, pose_error
 from fadm_core.config import ControllerConfig
+from fadm_core.law import CellSetpoints, CommandMapper, Gains, pose_error
 
 Pose = tuple[float, float, float]
 # Once the goal is reached, it stays reached until the error exceeds this many tolerances.

@@ -37,9 +37,9 @@ from std_msgs.msg import Bool
 from visualization_msgs.msg import MarkerArray
 
 from fadm_control.controller import Controller, CycleMonitor, Decision
-from fadm_control.law import Gains, centre_twist
 from fadm_core.config import CONTROLLER_SCHEMA, ControllerConfig
 from fadm_core.diagnostics import Health, diagnostics
+from fadm_core.law import Gains, centre_twist
 from fadm_core.markers import MARKERS_PERIOD, controller_view
 from fadm_core.messages import (
     JointCodec,

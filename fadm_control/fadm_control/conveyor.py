@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from fadm_control.law import Gains
 from fadm_control.multi_controller import MultiObjectController
 from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, slot_grid
 from fadm_core.actuators import CellActuators
 from fadm_core.config import ActuatorLimits, CellLayout, Law, ObjectSpec
+from fadm_core.law import Gains
 from fadm_core.se2 import wrap_scalar
 from fadm_sim.conveyor_physics import ConveyorPhysics
 

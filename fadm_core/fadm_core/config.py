@@ -142,7 +142,7 @@ class SharedConfig:
 
 
 class Law(StrEnum):
-    """The controller's control laws (fadm_control.law); values compare and print as their names."""
+    """The controller's control laws (fadm_core.law); values compare and print as their names."""
 
     OBJECT_CENTRED = "object_centred"
     PAPER = "paper"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from fadm_control.controller import Controller, CycleMonitor
-from fadm_control.law import Gains, cell_velocities
 from fadm_core.config import ControllerConfig, node_defaults
+from fadm_core.law import Gains, cell_velocities
 
 CONFIG = ControllerConfig.from_params(node_defaults("controller"))
 

@@ -16,8 +16,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Bool
 
-from fadm_control.law import Gains, cell_velocities
 from fadm_core.config import ControllerConfig, node_defaults
+from fadm_core.law import Gains, cell_velocities
 from fadm_core.messages import JointCodec, pose_to_msg, seconds_to_stamp
 from fadm_core.node_runtime import GOAL_QOS, LATCHED_QOS, STREAM_PUBLISH_QOS, STREAM_SUBSCRIBE_QOS
 

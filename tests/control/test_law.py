@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fadm_control.law import (
+from fadm_core.config import CellLayout
+from fadm_core.law import (
     BLOCK,
     FEW_CELLS,
     CommandMapper,
@@ -19,7 +20,6 @@ from fadm_control.law import (
     steer_and_speed,
     target_twist,
 )
-from fadm_core.config import CellLayout
 
 GRID = CellLayout.grid(3, 3, 0.5)
 GAINS = Gains(0.6, 0.8, 1.2)

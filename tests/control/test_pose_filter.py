@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from fadm_control.law import Gains, cell_velocities, centre_twist
 from fadm_control.pose_filter import FilterSettings, PoseFilter
 from fadm_core.config import Law
+from fadm_core.law import Gains, cell_velocities, centre_twist
 
 SMALL = np.diag([1e-8, 1e-8, 1e-8])  # (0.1 mm)^2, (0.1 mrad)^2
 

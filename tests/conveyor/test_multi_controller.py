@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fadm_control.law import Gains, cell_velocities
 from fadm_control.multi_controller import MultiObjectController
 from fadm_core.config import CellLayout, Law
+from fadm_core.law import Gains, cell_velocities
+from fadm_core.object_cells import ObjectCells
 
 SQUARE = np.array([[0.2, 0.2], [-0.2, 0.2], [-0.2, -0.2], [0.2, -0.2]])
 LAYOUT = CellLayout.grid(16, 16, 0.15)
@@ -76,7 +77,7 @@ def test_presteer_turns_free_cells_ahead_without_driving_them() -> None:
     ahead = (LAYOUT.x > -0.2) & (LAYOUT.x < 0.2) & (np.abs(LAYOUT.y) < 0.15)
     control = controller(presteer_distance=0.5)
     start = np.pi / 2
-    control.mapper.steer_angle[:] = start
+    control.cells.mapper.steer_angle[:] = start
     decision = control.update(poses, goals, np.array([True]))
     assert decision.presteered > 0
     turned = ahead & (decision.owner < 0) & (np.abs(np.sin(decision.commands.steer_angle)) < 1e-9)
@@ -97,3 +98,39 @@ def test_acceleration_and_braking_limits() -> None:
     # Near its goal an object may go no faster than it can stop: sqrt(2 a d).
     near = controller(brake_accel=0.01).update(np.array([[0.4, 0.0, 0.0]]), goals, np.array([True]))
     assert near.twists[0, 0] == pytest.approx(np.sqrt(2.0 * 0.01 * 0.2))  # below the law's k1 e = 0.2
+
+
+def test_a_driver_mapping_its_own_cells_from_per_object_motions_commands_what_the_controller_does() -> None:
+    """The decentralised command: the twists `plan` gives (what `fadm_msgs/ObjectMotions`
+    carries), mapped by another process's ObjectCells, set every cell as `update` does."""
+    options = {"presteer_distance": 0.5, "spin_ahead": True, "accel_max": 2.5, "brake_accel": 1.75}
+    central = controller(**options)
+    planner = controller(**options)
+    driver = ObjectCells(
+        LAYOUT,
+        SQUARE,
+        max_wheel_speed=100.0,
+        steer_hold_speed=1e-6,
+        wheel_radius=0.03,
+        claim_margin=0.01,
+        presteer_distance=0.5,
+        spin_ahead=True,
+    )
+    dead = np.zeros(LAYOUT.count, dtype=bool)
+    dead[[40, 41, 120]] = True
+    for part in (central, planner.cells, driver):
+        part.set_dead(dead)
+    poses = np.array([[-0.6, -0.5, 0.2], [0.5, 0.6, -1.0], [0.0, -0.8, 0.0]])
+    goals = np.array([[-0.5, -0.4, 0.0], [0.4, 0.7, -0.8], [0.3, -0.8, 0.0]])
+    moving = np.array([True, True, False])
+    steer = np.linspace(-1.0, 1.0, LAYOUT.count)
+    for cycle in range(3):
+        expected = central.update(poses, goals, moving, steer, ids=[1, 2, 3])
+        twists, _ = planner.plan(poses, goals, moving, ids=[1, 2, 3])
+        mapped = driver.setpoints(poses, twists, moving, steer)
+        assert np.array_equal(twists, expected.twists)
+        assert np.array_equal(mapped.commands.steer_angle, expected.commands.steer_angle)
+        assert np.array_equal(mapped.commands.wheel_rate, expected.commands.wheel_rate)
+        assert np.array_equal(mapped.owner, expected.owner)
+        assert cycle > 0 or np.count_nonzero(mapped.commands.wheel_rate) > 10
+        poses = poses + twists * 0.01

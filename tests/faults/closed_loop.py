@@ -23,8 +23,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import SetBool
 
 from fadm_control.experiment import RECORD_QOS
-from fadm_control.law import pose_error
 from fadm_core.config import ControllerConfig, node_defaults
+from fadm_core.law import pose_error
 from fadm_core.messages import JointCodec, pose_from_msg, pose_to_msg, seconds_to_stamp, stamp_to_seconds
 from fadm_core.node_runtime import GOAL_QOS, LATCHED_QOS
 from fadm_core.probe import Inbox

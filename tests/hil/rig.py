@@ -27,9 +27,9 @@ from sensor_msgs.msg import JointState
 
 from fadm_control.experiment import PAPER_GOAL, Pose
 from fadm_control.hil import hardware
-from fadm_control.law import pose_error
 from fadm_core.config import ControllerConfig, SharedConfig, node_defaults
 from fadm_core.graph import NodeSpec
+from fadm_core.law import pose_error
 from fadm_core.messages import JointCodec, pose_from_msg, pose_to_msg, seconds_to_stamp, stamp_to_seconds
 from fadm_core.node_runtime import GOAL_QOS, LATCHED_QOS, STREAM_PUBLISH_QOS, STREAM_SUBSCRIBE_QOS
 from fadm_core.probe import Inbox

@@ -12,8 +12,8 @@ import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
 
-from fadm_control.law import pose_error
 from fadm_core.config import ControllerConfig, node_defaults
+from fadm_core.law import pose_error
 from fadm_core.messages import pose_from_msg
 from fadm_core.node_runtime import STREAM_SUBSCRIBE_QOS
 from fadm_core.probe import Probe

@@ -22,11 +22,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 
-from fadm_control.law import pose_error
 from fadm_control.tools import ToolError
 from fadm_control.tools.bag import decode, read_bag
 from fadm_core.arrays import FloatArray
 from fadm_core.config import ControllerConfig, SharedConfig, node_defaults
+from fadm_core.law import pose_error
 from fadm_core.markers import outline
 from fadm_core.messages import JointCodec, pose_from_msg, stamp_to_seconds
 
