@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from fadm_control.conveyor import Conveyor, ConveyorSetup
+from fadm_control.conveyor import Conveyor
+from fadm_core.conveyor_setup import ConveyorSetup
 
 
 def one_run(seed: int, seconds: float, rate: float, dead: float) -> dict[str, Any]:

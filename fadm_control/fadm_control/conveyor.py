@@ -29,53 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from fadm_control.multi_controller import MultiObjectController
-from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, slot_grid
+from fadm_control.conveyor_control import ConveyorControl
+from fadm_control.traffic import Pose
 from fadm_core.actuators import CellActuators
-from fadm_core.config import ActuatorLimits, CellLayout, Law, ObjectSpec
-from fadm_core.law import Gains
+from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.se2 import wrap_scalar
 from fadm_sim.conveyor_physics import ConveyorPhysics
-
-
-@dataclass(frozen=True)
-class ConveyorSetup:
-    """One conveyor scenario; lengths in m, times in s, angles in rad."""
-
-    rows: int = 32
-    cols: int = 32
-    pitch: float = 0.15
-    in_feeds: int = 4
-    out_feeds: int = 12
-    rate_per_hour: float = 10_000.0
-    seconds: float = 120.0
-    seed: int = 1
-    dead_fraction: float = 0.0
-    object_side: float = 0.39  # a square parcel of 2.6 pitches: 4 to 9 cells carry it
-    object_mass: float = 2.0  # kg
-    margin: float = 0.03  # gap beyond one pitch, for twice the tracking error
-    tracking: float = 0.01
-    wheel_radius: float = 0.03
-    rim_speed_max: float = 1.15  # m/s, Celluveyor-class
-    rim_accel_max: float = 2.5  # m/s^2
-    steer_rate_max: float = 8.0  # rad/s
-    gain: float = 5.0  # 1/s, k1 = k2 = k3
-    rate_hz: float = 100.0  # control, camera and physics
-    noise_xy: float = 0.0003  # m, camera standard deviation per axis
-    noise_yaw: float = 0.001  # rad
-    placement_xy: float = 0.001  # m: taken off when the estimate is this close ...
-    placement_yaw: float = 0.003  # rad
-    dwell: int = 3  # ... for this many cycles
-    presteer: bool = True  # free cells ahead of an object steer towards it
-    spin_ahead: bool = True  # ... and spin their wheels at its speed
-    lookahead: int = 2
-    max_yaw_error: float = 0.05  # rad: a parcel turned further waits for the law to turn it back
-    stuck_after: float = 5.0  # s without coming closer to its goal: routes go round it
-    max_dead_share: float = 0.25
-    mu_roll: float = 0.8
-    mu_lateral: float = 0.8
-    warmup: float = 20.0  # s not counted in per_hour
-    frame_every: float = 0.2  # s between animation frames (0: none)
 
 
 @dataclass
@@ -83,8 +42,6 @@ class _Parcel:
     ident: int
     destination: Pose
     entered: float  # s
-    estimate: Pose
-    settled: int = 0  # cycles within the placement tolerance
 
 
 @dataclass
@@ -169,98 +126,29 @@ def _max(values: list[float]) -> float | None:
     return round(max(values), 4) if values else None
 
 
-def feed_slots(grid: SlotGrid, in_feeds: int, out_feeds: int) -> tuple[list[Slot], list[Slot]]:
-    """In-feeds spread along the west edge; out-feeds shared between the north, east and south edges."""
-    if in_feeds > grid.rows:
-        raise ValueError(f"{in_feeds} in-feeds do not fit on a west edge of {grid.rows} slots")
-    ins = [(0, int(r)) for r in _spread(grid.rows, in_feeds)]
-    edges: list[list[Slot]] = [
-        [(c, grid.rows - 1) for c in range(1, grid.cols)],
-        [(grid.cols - 1, r) for r in range(grid.rows - 2, 0, -1)],
-        [(c, 0) for c in range(grid.cols - 1, 0, -1)],
-    ]
-    shares = [out_feeds // 3 + (1 if k < out_feeds % 3 else 0) for k in range(3)]
-    outs: list[Slot] = []
-    for edge, share in zip(edges, shares, strict=True):
-        if share > len(edge):
-            raise ValueError(
-                f"{out_feeds} out-feeds do not fit on the edges of {grid.cols}x{grid.rows} slots"
-            )
-        outs += [edge[int(k)] for k in _spread(len(edge), share)]
-    return ins, outs
-
-
-def _spread(length: int, count: int) -> list[int]:
-    """`count` distinct indices spread evenly over range(length)."""
-    if count <= 0:
-        return []
-    return sorted({round((k + 0.5) * length / count - 0.5) for k in range(count)})
-
-
 class Conveyor:
     """The engine: build with a setup, `run()` it."""
 
     def __init__(self, setup: ConveyorSetup) -> None:
         self.setup = s = setup
         self.rng = np.random.default_rng(s.seed)
-        self.layout = CellLayout.grid(s.rows, s.cols, s.pitch)
-        half = s.object_side / 2
-        self.spec = ObjectSpec(
-            np.array([[half, half], [-half, half], [-half, -half], [half, -half]]), s.object_mass
-        )
-        self.dt = 1.0 / s.rate_hz
-        self.limits = ActuatorLimits(
-            steer_rate_max=s.steer_rate_max,
-            wheel_accel_max=s.rim_accel_max / s.wheel_radius,
-            wheel_rate_max=s.rim_speed_max / s.wheel_radius,
-        )
-        count = self.layout.count
-        self.dead = np.zeros(count, dtype=bool)
-        if s.dead_fraction > 0.0:
-            self.dead[self.rng.choice(count, round(s.dead_fraction * count), replace=False)] = True
-        self.grid = slot_grid(self.layout, s.pitch, s.object_side, s.margin)
-        cells = np.column_stack([self.layout.x, self.layout.y])
-        blocked = blocked_slots(self.grid, cells, self.dead, self.spec.vertices, s.max_dead_share)
-        self.in_slots, self.out_slots = feed_slots(self.grid, s.in_feeds, s.out_feeds)
-        # A feed on a blocked slot is kept: the parcels come and go there regardless.
-        blocked -= set(self.in_slots) | set(self.out_slots)
-        self.traffic = Traffic(
-            self.grid,
-            self.spec.vertices,
-            s.pitch + s.margin,
-            s.tracking,
-            lookahead=s.lookahead,
-            blocked=blocked,
-            out_feeds=self.out_slots,
-            max_yaw_error=s.max_yaw_error,
-            stuck_after=s.stuck_after,
-        )
-        self.controller = MultiObjectController(
-            self.layout,
-            self.spec.vertices,
-            Gains(s.gain, s.gain, s.gain),
-            Law.OBJECT_CENTRED,
-            max_wheel_speed=s.rim_speed_max,
-            steer_hold_speed=1e-4,
-            wheel_radius=s.wheel_radius,
-            # The pose's error and one cycle's travel at full speed.
-            claim_margin=s.tracking + s.rim_speed_max * self.dt,
-            presteer_distance=self.grid.size if s.presteer else 0.0,
-            spin_ahead=s.spin_ahead,
-            accel_max=s.rim_accel_max,
-            period=self.dt,
-            # A share of the drives' limit: the ramp of the acceleration limit lags the curve.
-            brake_accel=0.7 * s.rim_accel_max,
-        )
-        self.controller.set_dead(self.dead)
-        self.actuators = CellActuators(self.limits, count)
+        self.layout = s.layout
+        self.dt = s.period
+        self.dead = s.dead_cells(self.rng)
+        self.control = ConveyorControl(s, self.dead)
+        self.grid, self.traffic = self.control.grid, self.control.traffic
+        self.in_slots, self.out_slots = self.control.in_slots, self.control.out_slots
+        self.spec = s.parcel
+        self.actuators = CellActuators(s.limits, self.layout.count)
         self.physics = ConveyorPhysics(
             self.layout, self.spec, s.mu_roll, s.mu_lateral, watch_gap=self.grid.size
         )
         self.parcels: dict[int, _Parcel] = {}
         self.queues = [0] * len(self.in_slots)
         self.next_ident = 1
-        self.result = ConveyorResult(s, dead_cells=int(self.dead.sum()), blocked_slots=len(blocked))
+        self.result = ConveyorResult(
+            s, dead_cells=int(self.dead.sum()), blocked_slots=len(self.traffic.blocked)
+        )
         feed_rate = s.rate_per_hour / 3600.0 / max(len(self.in_slots), 1)  # objects/s per in-feed
         self._arrivals = [self._next_arrival(0.0, feed_rate) for _ in self.in_slots]
         self._feed_rate = feed_rate
@@ -306,36 +194,32 @@ class Conveyor:
             ident = self.next_ident
             self.next_ident += 1
             self.queues[k] -= 1
-            if self.traffic.add(ident, pose, destination) is not None:
+            if self.control.add(ident, pose, destination) is not None:
                 self.result.refused += 1
                 continue
             self.physics.spawn(ident, pose)
-            self.parcels[ident] = _Parcel(ident, destination, now, pose)
+            self.parcels[ident] = _Parcel(ident, destination, now)
 
     def _cycle(self, now: float) -> None:
         s, result = self.setup, self.result
-        idents = list(self.parcels)
-        for ident in idents:
+        estimates: dict[int, Pose] = {}
+        for ident in self.parcels:
             true = self.physics.bodies[ident].pose
             noise = self.rng.normal(0.0, 1.0, 3) * (s.noise_xy, s.noise_xy, s.noise_yaw)
-            self.parcels[ident].estimate = (
+            estimates[ident] = (
                 float(true[0] + noise[0]),
                 float(true[1] + noise[1]),
                 wrap_scalar(float(true[2] + noise[2])),
             )
-        begin = time.perf_counter()
-        goals = self.traffic.update(now, {i: self.parcels[i].estimate for i in idents})
-        middle = time.perf_counter()
-        poses = np.array([self.parcels[i].estimate for i in idents]).reshape(-1, 3)
-        targets = np.array([goals.get(i, self.parcels[i].estimate) for i in idents]).reshape(-1, 3)
-        moving = np.array([i in goals for i in idents], dtype=bool)
-        decision = self.controller.update(poses, targets, moving, self.actuators.steer_angle, idents)
-        end = time.perf_counter()
-        result.traffic_ms.append(1e3 * (middle - begin))
-        result.controller_ms.append(1e3 * (end - middle))
-        result.controller_conflicts += decision.conflicts
-        self._place(now, idents)
-        self.actuators.checked_step(self.dt, decision.commands.steer_angle, decision.commands.wheel_rate)
+        cycle = self.control.cycle(now, estimates, self.actuators.steer_angle)
+        assert cycle.decision is not None
+        result.traffic_ms.append(cycle.traffic_ms)
+        result.controller_ms.append(cycle.controller_ms)
+        result.controller_conflicts += cycle.decision.conflicts
+        for ident in cycle.placed:
+            self._take_off(now, ident)
+        commands = cycle.decision.commands
+        self.actuators.checked_step(self.dt, commands.steer_angle, commands.wheel_rate)
         rim = self.actuators.rim_speed(s.wheel_radius)
         rim[self.dead] = 0.0
         begin = time.perf_counter()
@@ -349,30 +233,19 @@ class Conveyor:
             result.objects_max_simultaneous = len(self.parcels)
             result.busiest = self._snapshot()
 
-    def _place(self, now: float, idents: list[int]) -> None:
-        """Take off the parcels settled at their out-feed goal, recording their true error."""
+    def _take_off(self, now: float, ident: int) -> None:
+        """An out-feed takes parcel `ident`, settled at its goal: its true error is recorded."""
         s, result = self.setup, self.result
-        for ident in idents:
-            parcel = self.parcels[ident]
-            if not self.traffic.arrived(ident):
-                continue
-            goal, estimate = parcel.destination, parcel.estimate
-            close = (
-                math.hypot(estimate[0] - goal[0], estimate[1] - goal[1]) <= s.placement_xy
-                and abs(wrap_scalar(estimate[2] - goal[2])) <= s.placement_yaw
-            )
-            parcel.settled = parcel.settled + 1 if close else 0
-            if parcel.settled < s.dwell:
-                continue
-            true = self.physics.bodies[ident].pose
-            result.placement_mm.append(1e3 * math.hypot(true[0] - goal[0], true[1] - goal[1]))
-            result.placement_deg.append(math.degrees(abs(wrap_scalar(float(true[2]) - goal[2]))))
-            result.transit_s.append(now - parcel.entered)
-            result.delivered += 1
-            result.delivered_after_warmup += int(now >= s.warmup)
-            self.physics.remove(ident)
-            self.traffic.remove(ident)
-            del self.parcels[ident]
+        goal = self.parcels.pop(ident)
+        true = self.physics.bodies[ident].pose
+        destination = goal.destination
+        result.placement_mm.append(1e3 * math.hypot(true[0] - destination[0], true[1] - destination[1]))
+        result.placement_deg.append(math.degrees(abs(wrap_scalar(float(true[2]) - destination[2]))))
+        result.transit_s.append(now - goal.entered)
+        result.delivered += 1
+        result.delivered_after_warmup += int(now >= s.warmup)
+        self.physics.remove(ident)
+        self.control.remove(ident)
 
 
 def parse_table(text: str) -> tuple[int, int]:

@@ -7,7 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from fadm_control.conveyor import Conveyor, ConveyorSetup, main
+from fadm_control.conveyor import Conveyor, main
+from fadm_core.conveyor_setup import ConveyorSetup
 
 KEYS = (
     "delivered",

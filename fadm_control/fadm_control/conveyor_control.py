@@ -1,0 +1,267 @@
+"""The control side of a cellular conveyor, for the one-process runner and the
+`conveyor_controller` node alike: traffic turns destinations into goals, the multi-object
+controller turns goals into per-object motions (and, where asked, per-cell setpoints), parcels
+settled at their out-feed goal are reported placed, and dead cells are learnt from what the
+cells report.
+
+No rclpy here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fadm_control.multi_controller import MultiDecision, MultiObjectController
+from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, slot_grid
+from fadm_core.arrays import FloatArray
+from fadm_core.config import Law
+from fadm_core.conveyor_setup import STEER_HOLD_SPEED, ConveyorSetup
+from fadm_core.se2 import wrap_scalar
+
+# A wheel counts as stuck when it turns at less than this share of its commanded rate ...
+STUCK_SHARE = 0.05
+# ... while commanded at least this (rad/s) ...
+STUCK_MIN_RATE = 1.0
+# ... for this long (s): a live wheel reaches that share of such a command within a cycle.
+STUCK_FOR = 0.3
+
+
+class Status(IntEnum):
+    """What the control knows of an object (the values of fadm_msgs/ObjectState's constants)."""
+
+    WAITING = 0
+    MOVING = 1
+    ARRIVED = 2
+    LOST = 3
+    UNANNOUNCED = 4
+
+
+def feed_slots(grid: SlotGrid, in_feeds: int, out_feeds: int) -> tuple[list[Slot], list[Slot]]:
+    """In-feeds spread along the west edge; out-feeds shared between the north, east and south edges."""
+    if in_feeds > grid.rows:
+        raise ValueError(f"{in_feeds} in-feeds do not fit on a west edge of {grid.rows} slots")
+    ins = [(0, int(r)) for r in _spread(grid.rows, in_feeds)]
+    edges: list[list[Slot]] = [
+        [(c, grid.rows - 1) for c in range(1, grid.cols)],
+        [(grid.cols - 1, r) for r in range(grid.rows - 2, 0, -1)],
+        [(c, 0) for c in range(grid.cols - 1, 0, -1)],
+    ]
+    shares = [out_feeds // 3 + (1 if k < out_feeds % 3 else 0) for k in range(3)]
+    outs: list[Slot] = []
+    for edge, share in zip(edges, shares, strict=True):
+        if share > len(edge):
+            raise ValueError(
+                f"{out_feeds} out-feeds do not fit on the edges of {grid.cols}x{grid.rows} slots"
+            )
+        outs += [edge[int(k)] for k in _spread(len(edge), share)]
+    return ins, outs
+
+
+def _spread(length: int, count: int) -> list[int]:
+    """`count` distinct indices spread evenly over range(length)."""
+    if count <= 0:
+        return []
+    return sorted({round((k + 0.5) * length / count - 0.5) for k in range(count)})
+
+
+class StuckWheels:
+    """Learns which cells' wheels are stuck from commanded and measured wheel rates (rad/s, per
+    cell): a wheel commanded at least STUCK_MIN_RATE that turns at less than STUCK_SHARE of it
+    for STUCK_FOR s is stuck, for good."""
+
+    def __init__(self, count: int) -> None:
+        self.stuck = np.zeros(count, dtype=bool)
+        self._since = np.full(count, math.inf)
+
+    def observe(self, now: float, commanded: FloatArray, measured: FloatArray) -> NDArray[np.bool_]:
+        """Cells newly found stuck at `now` (s)."""
+        failing = (np.abs(commanded) >= STUCK_MIN_RATE) & (np.abs(measured) < STUCK_SHARE * np.abs(commanded))
+        self._since = np.where(failing, np.minimum(self._since, now), math.inf)
+        new = failing & (now - self._since >= STUCK_FOR) & ~self.stuck
+        self.stuck |= new
+        return new
+
+
+@dataclass
+class ControlCycle:
+    """One cycle's output."""
+
+    ids: list[int]  # the objects commanded, in order
+    poses: FloatArray  # (m, 3): the estimates the motions are about
+    twists: FloatArray  # (m, 3): centre velocity m/s, yaw rate rad/s
+    moving: NDArray[np.bool_]  # (m,)
+    decision: MultiDecision | None  # every cell's setpoints, when mapped
+    placed: list[int]  # settled at their out-feed goal for `dwell` cycles: to be taken off
+    traffic_ms: float
+    controller_ms: float
+
+
+@dataclass
+class _Known:
+    destination: Pose
+    estimate: Pose | None = None
+    seen: float = -math.inf  # s, when its last pose held
+    settled: int = 0  # cycles within the placement tolerance
+
+
+@dataclass
+class ConveyorControl:
+    """Traffic and the multi-object controller of one conveyor scenario; dead cells `dead`
+    ((n,) bool) known from the start (the one-process runner), or learnt (`learn`)."""
+
+    setup: ConveyorSetup
+    dead: NDArray[np.bool_] | None = None
+    grid: SlotGrid = field(init=False)
+    in_slots: list[Slot] = field(init=False)
+    out_slots: list[Slot] = field(init=False)
+    traffic: Traffic = field(init=False)
+    controller: MultiObjectController = field(init=False)
+
+    def __post_init__(self) -> None:
+        s = self.setup
+        layout = s.layout
+        self.grid = slot_grid(layout, s.pitch, s.object_side, s.margin)
+        self.in_slots, self.out_slots = feed_slots(self.grid, s.in_feeds, s.out_feeds)
+        self.traffic = Traffic(
+            self.grid,
+            s.parcel.vertices,
+            s.pitch + s.margin,
+            s.tracking,
+            lookahead=s.lookahead,
+            out_feeds=self.out_slots,
+            max_yaw_error=s.max_yaw_error,
+            stuck_after=s.stuck_after,
+        )
+        self.controller = MultiObjectController(
+            layout,
+            s.parcel.vertices,
+            s.gains,
+            Law.OBJECT_CENTRED,
+            max_wheel_speed=s.rim_speed_max,
+            steer_hold_speed=STEER_HOLD_SPEED,
+            wheel_radius=s.wheel_radius,
+            claim_margin=s.claim_margin,
+            presteer_distance=s.slot_size if s.presteer else 0.0,
+            spin_ahead=s.spin_ahead,
+            accel_max=s.rim_accel_max,
+            period=s.period,
+            # A share of the drives' limit: the ramp of the acceleration limit lags the curve.
+            brake_accel=0.7 * s.rim_accel_max,
+        )
+        self.cells = np.column_stack([layout.x, layout.y])
+        self.stuck = StuckWheels(layout.count)
+        self.known: dict[int, _Known] = {}
+        self.unannounced: dict[int, Pose] = {}
+        self.set_dead(np.zeros(layout.count, dtype=bool) if self.dead is None else self.dead)
+
+    def set_dead(self, dead: NDArray[np.bool_]) -> None:
+        """Cells whose wheel is stuck: never commanded, and slots where too many of a parcel's
+        cells are dead are blocked for routes (but for the feeds: parcels come and go there)."""
+        self.dead = np.asarray(dead, dtype=bool).copy()
+        self.controller.set_dead(self.dead)
+        s = self.setup
+        blocked = blocked_slots(self.grid, self.cells, self.dead, s.parcel.vertices, s.max_dead_share)
+        self.traffic.blocked = blocked - set(self.in_slots) - set(self.out_slots)
+
+    def learn(self, now: float, commanded: FloatArray, measured: FloatArray) -> int:
+        """Take the wheel rates (rad/s per cell) commanded and reported at `now` (s); how many
+        cells were newly found dead."""
+        new = self.stuck.observe(now, commanded, measured)
+        if new.any():
+            assert self.dead is not None
+            self.set_dead(self.dead | new)
+        return int(new.sum())
+
+    def add(self, ident: int, pose: Pose, destination: Pose) -> str | None:
+        """Take object `ident` at `pose` to `destination`; why not, or None."""
+        reason = self.traffic.add(ident, pose, destination)
+        if reason is None:
+            self.known[ident] = _Known(destination)
+            self.unannounced.pop(ident, None)
+        return reason
+
+    def remove(self, ident: int) -> str | None:
+        """Forget object `ident` (taken off); why not, or None."""
+        if ident not in self.traffic.objects:
+            return f"no object {ident}"
+        self.traffic.remove(ident)
+        self.known.pop(ident, None)
+        self.unannounced.pop(ident, None)
+        return None
+
+    def cycle(
+        self,
+        now: float,
+        poses: dict[int, Pose],
+        measured_steer: FloatArray | None = None,
+        *,
+        map_cells: bool = True,
+    ) -> ControlCycle:
+        """One control cycle at `now` (s) for the pose estimates `poses` (by id) seen now; a known
+        object without one for `pose_timeout` s is lost. `map_cells`: also every cell's setpoints."""
+        s = self.setup
+        for ident, pose in poses.items():
+            known = self.known.get(ident)
+            if known is not None:
+                known.estimate, known.seen = pose, now
+            elif ident not in self.traffic.objects or ident in self.unannounced:
+                self.unannounced[ident] = pose
+                self.traffic.observe_unannounced(ident, pose)
+        current = {
+            ident: known.estimate if now - known.seen <= s.pose_timeout + 1e-9 else None
+            for ident, known in self.known.items()
+        }
+        begin = time.perf_counter()
+        goals = self.traffic.update(now, current)
+        middle = time.perf_counter()
+        ids = [i for i, pose in current.items() if pose is not None]
+        estimates = np.array([current[i] for i in ids], dtype=float).reshape(-1, 3)
+        targets = np.array([goals.get(i, current[i]) for i in ids], dtype=float).reshape(-1, 3)
+        moving = np.array([i in goals for i in ids], dtype=bool)
+        decision = None
+        if map_cells:
+            decision = self.controller.update(estimates, targets, moving, measured_steer, ids)
+            twists = decision.twists
+        else:
+            twists, _ = self.controller.plan(estimates, targets, moving, ids)
+        end = time.perf_counter()
+        placed = [i for i in ids if self._settled(i)]
+        return ControlCycle(
+            ids, estimates, twists, moving, decision, placed, 1e3 * (middle - begin), 1e3 * (end - middle)
+        )
+
+    def _settled(self, ident: int) -> bool:
+        """Whether `ident`'s estimate has been at its out-feed goal for `dwell` cycles."""
+        s, known = self.setup, self.known[ident]
+        if not self.traffic.arrived(ident) or known.estimate is None:
+            known.settled = 0
+            return False
+        goal, estimate = known.destination, known.estimate
+        close = (
+            math.hypot(estimate[0] - goal[0], estimate[1] - goal[1]) <= s.placement_xy
+            and abs(wrap_scalar(estimate[2] - goal[2])) <= s.placement_yaw
+        )
+        known.settled = known.settled + 1 if close else 0
+        return known.settled >= s.dwell
+
+    def status(self, ident: int, now: float) -> Status:
+        """What is known of object `ident` at `now` (s)."""
+        known = self.known.get(ident)
+        if known is None:
+            return Status.UNANNOUNCED
+        if now - known.seen > self.setup.pose_timeout + 1e-9:
+            return Status.LOST
+        if self.traffic.arrived(ident):
+            return Status.ARRIVED
+        tracked = self.traffic.objects[ident]
+        return (
+            Status.WAITING
+            if tracked.waiting_since is not None and tracked.reached == tracked.front
+            else Status.MOVING
+        )
