@@ -9,6 +9,9 @@ BIN := $(VENV)/bin
 WS := ros2_ws
 PACKAGES := fadm_core fadm_control fadm_sim fadm_drivers
 PACKAGE_FILES := $(foreach p,$(PACKAGES),$(p)/package.xml $(p)/setup.py $(p)/setup.cfg) $(wildcard fadm_control/launch/*.launch.py)
+# The interface packages (ament_cmake, rosidl): their generated code is built, not linked.
+INTERFACES := fadm_msgs
+INTERFACE_FILES := $(foreach p,$(INTERFACES),$(p)/package.xml $(p)/CMakeLists.txt $(wildcard $(p)/msg/*.msg $(p)/srv/*.srv))
 SOURCES := $(PACKAGES) tests bench $(WS)/check_workspace.py
 RUN := . ./env.sh &&
 
@@ -30,10 +33,19 @@ $(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
 
 # --symlink-install: Python sources are linked, so editing them needs no rebuild; only the
 # package metadata (entry points, data files) does.
-$(WS)/install/.built: $(VENV)/.deps $(PACKAGE_FILES) config/fadm.yaml
-	cd $(WS) && ../$(BIN)/colcon --log-base log build --symlink-install --base-paths src \
-		--event-handlers console_start_end-
-	@$(BIN)/python $(WS)/check_workspace.py $(WS) $(PACKAGES)
+# The interfaces are built by CMake against the ROS wheels in the venv: their CMake packages are
+# found under the venv's prefix, and the venv's python3 first on PATH. wheel_includes.cmake
+# rewrites the include paths of the machine that built the wheels; no tests in them to build.
+# --cmake-args reach only the CMake packages.
+VENV_PREFIX := $(abspath $(VENV))
+$(WS)/install/.built: $(VENV)/.deps $(PACKAGE_FILES) $(INTERFACE_FILES) $(WS)/wheel_includes.cmake config/fadm.yaml
+	cd $(WS) && PATH="$(VENV_PREFIX)/bin:$$PATH" \
+		CMAKE_PREFIX_PATH="$(VENV_PREFIX)$${CMAKE_PREFIX_PATH:+:$$CMAKE_PREFIX_PATH}" \
+		AMENT_PREFIX_PATH="$(VENV_PREFIX)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" \
+		../$(BIN)/colcon --log-base log build --symlink-install --base-paths src \
+		--event-handlers console_start_end- \
+		--cmake-args -DBUILD_TESTING=OFF -DCMAKE_PROJECT_INCLUDE=$(abspath $(WS)/wheel_includes.cmake)
+	@$(BIN)/python $(WS)/check_workspace.py $(WS) $(PACKAGES) --interfaces $(INTERFACES)
 	touch $@
 
 build: $(WS)/install/.built

@@ -14,6 +14,12 @@ COLCON_CURRENT_PREFIX="$_fadm_root/ros2_ws/install"
 # shellcheck disable=SC1091
 . "$_fadm_root/ros2_ws/install/local_setup.sh"
 unset COLCON_CURRENT_PREFIX
+# An ament_cmake package's hook (fadm_msgs') leaves LD_LIBRARY_PATH ending in ':' when it was
+# unset: an empty entry, which the loader reads as the current folder.
+LD_LIBRARY_PATH="${LD_LIBRARY_PATH%:}"
+# The ROS wheels keep their ament index in the venv: after the workspace, so that the tools
+# (`ros2 interface show`, `ros2 pkg list`) find the standard interfaces too.
+export AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:$_fadm_root/.venv"
 export FADM_ROOT="$_fadm_root"
 # Simulation stays on this machine unless the user says otherwise: two users on one network
 # must not drive each other's tables.

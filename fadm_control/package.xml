@@ -11,6 +11,7 @@
   <!-- started, not imported: the launch files, `fadm bringup`, the experiment and HIL runners -->
   <exec_depend>fadm_sim</exec_depend>
   <exec_depend>fadm_drivers</exec_depend>
+  <exec_depend>fadm_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

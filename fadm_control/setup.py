@@ -24,6 +24,7 @@ setup(
         "console_scripts": [
             "controller = fadm_control.controller_node:main",
             "conveyor = fadm_control.conveyor:main",
+            "conveyor_controller = fadm_control.conveyor_controller_node:main",
             "pose_filter = fadm_control.pose_filter_node:main",
             "fadm = fadm_control.tools.cli:main",
         ],

@@ -7,6 +7,7 @@
   <maintainer email="fadm@example.com">FADM developers</maintainer>
   <license>Apache-2.0</license>
 
+  <exec_depend>fadm_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>builtin_interfaces</exec_depend>

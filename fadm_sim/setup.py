@@ -19,6 +19,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sim = fadm_sim.sim_node:main",
+            "conveyor_sim = fadm_sim.conveyor_sim_node:main",
         ],
     },
 )

@@ -12,7 +12,6 @@ from typing import Any
 from fadm_core.graph import Graph, NodeSpec, isolated_environment, release_domain
 from fadm_core.probe import Probe
 
-RESEND_AFTER = 2.0  # s without an answer before an idempotent service request is sent again
 RESEND_UNCOUNTED = 1.5  # s: longer than a diagnostics period, so a counted message is seldom sent twice
 
 
@@ -25,7 +24,6 @@ class RosGraph:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         self.graph = Graph(self.env)
         self.probe = Probe(self.domain_id)
-        self._clients: dict[str, Any] = {}
 
     def start(self, package: str, executable: str, **overrides: Any) -> Any:
         if (package, executable) == ("fadm_sim", "sim"):
@@ -65,31 +63,8 @@ class RosGraph:
     def call(
         self, service_type: Any, name: str, request: Any, *, idempotent: bool, timeout: float = 10.0
     ) -> Any:
-        """The answer of service `name` to `request`, within `timeout` s.
-
-        One client per service for the graph's life: a new client's request can reach a server
-        that has not yet discovered the client's reply reader (for seconds on a loaded machine),
-        and the answer is then lost. So an `idempotent` request is also sent again after every
-        RESEND_AFTER s without an answer; others (a lifecycle transition) are sent once."""
-        client = self._clients.get(name)
-        if client is None:
-            client = self._clients[name] = self.probe.node.create_client(service_type, name)
-        self.wait(lambda: client.wait_for_service(timeout_sec=0.1), 20, f"service {name}")
-        future = client.call_async(request)
-        resend_at = time.monotonic() + RESEND_AFTER
-
-        def answered() -> bool:
-            nonlocal future, resend_at
-            if future.done():
-                return True
-            if idempotent and time.monotonic() >= resend_at:
-                client.remove_pending_request(future)
-                future = client.call_async(request)
-                resend_at = time.monotonic() + RESEND_AFTER
-            return False
-
-        self.wait(answered, timeout, f"the answer of {name}")
-        return future.result()
+        """The answer of service `name` to `request`, within `timeout` s (`Probe.call`)."""
+        return self.probe.call(service_type, name, request, self.wait, idempotent=idempotent, timeout=timeout)
 
     def wait_for_subscribers(self, publisher: Any, count: int = 1, timeout: float = 20.0) -> None:
         self.wait(

@@ -56,7 +56,10 @@ ROSDEP_KEYS = {
     "cv2": "python3-opencv",
     "dynamixel_sdk": "dynamixel_sdk",  # ROBOTIS's ROS package of the SDK
 }
-ROS_PACKAGES = {"rclpy", "ament_index_python", "launch", "launch_ros", *PACKAGES}
+# fadm_msgs: FADM's interfaces (no Python code of its own, so in no layer); a package that imports
+# fadm_msgs.msg or fadm_msgs.srv declares it.
+INTERFACE_PACKAGES = ("fadm_msgs",)
+ROS_PACKAGES = {"rclpy", "ament_index_python", "launch", "launch_ros", *PACKAGES, *INTERFACE_PACKAGES}
 
 
 @dataclass(frozen=True)

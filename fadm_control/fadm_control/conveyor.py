@@ -23,6 +23,7 @@ import json
 import math
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -71,6 +72,8 @@ class ConveyorResult:
     wall_s: float = 0.0
     frames: list[list[tuple[int, float, float, float]]] = field(default_factory=list)
     busiest: list[tuple[int, float, float, float]] = field(default_factory=list)
+    learnt_dead_cells: int | None = None  # --graph: the dead cells the controller learnt from cell_states
+    refusals: list[str] = field(default_factory=list)  # why each refused object was refused
 
     def summary(self) -> dict[str, Any]:
         s = self.setup
@@ -84,7 +87,9 @@ class ConveyorResult:
             "rate_per_hour": s.rate_per_hour,
             "seconds": s.seconds,
             "seed": s.seed,
+            "graph": self.learnt_dead_cells is not None,
             "dead_cells": self.dead_cells,
+            "dead_cells_learnt": self.learnt_dead_cells,
             "blocked_slots": self.blocked_slots,
             "presteer": s.presteer,
             "spin_ahead": s.presteer and s.spin_ahead,
@@ -92,6 +97,7 @@ class ConveyorResult:
             "delivered": self.delivered,
             "per_hour": round(3600.0 * self.delivered_after_warmup / counted, 1),
             "refused": self.refused,
+            "refusal_reasons": dict(Counter(self.refusals).most_common()),
             "objects_max_simultaneous": self.objects_max_simultaneous,
             "collisions": self.collisions,
             "shared_cell_steps": self.shared_cell_steps,
@@ -194,8 +200,10 @@ class Conveyor:
             ident = self.next_ident
             self.next_ident += 1
             self.queues[k] -= 1
-            if self.control.add(ident, pose, destination) is not None:
+            reason = self.control.add(ident, pose, destination)
+            if reason is not None:
                 self.result.refused += 1
+                self.result.refusals.append(reason)
                 continue
             self.physics.spawn(ident, pose)
             self.parcels[ident] = _Parcel(ident, destination, now)
@@ -248,6 +256,40 @@ class Conveyor:
         self.control.remove(ident)
 
 
+def graph_result(setup: ConveyorSetup) -> ConveyorResult:
+    """The scenario run by the real nodes (`conveyor_graph`), in the runner's figures."""
+    from fadm_control.conveyor_graph import GraphRun  # noqa: PLC0415 (rclpy only for --graph)
+
+    run = GraphRun(setup, echo=sys.stderr)
+    figures = run.run()
+    sim, controller = figures["sim"], figures["controller"]
+    gap = float(sim.get("min_gap_m", "inf"))
+    return ConveyorResult(
+        setup,
+        delivered=figures["delivered"],
+        delivered_after_warmup=figures["delivered_after_warmup"],
+        arrived=figures["arrived"],
+        refused=figures["refused"],
+        objects_max_simultaneous=figures["objects_max_simultaneous"],
+        collisions=int(sim.get("collisions", -1)),
+        shared_cell_steps=int(sim.get("shared_cell_steps", -1)),
+        controller_conflicts=int(controller.get("cell_conflicts", -1)),
+        min_gap=gap,
+        placement_mm=figures["placement_mm"],
+        placement_deg=figures["placement_deg"],
+        transit_s=figures["transit_s"],
+        controller_ms=[float(controller["controller_ms_p99"])] if controller.get("controller_ms_p99") else [],
+        deadlocks=int(controller.get("deadlocks", -1)),
+        dead_cells=int(sim.get("dead_cells", -1)),
+        wall_s=figures["wall_s"],
+        frames=figures["frames"],
+        busiest=figures["busiest"],
+        learnt_dead_cells=int(controller.get("dead_cells", -1)),
+        blocked_slots=int(controller.get("blocked_slots", -1)),
+        refusals=figures["refusals"],
+    )
+
+
 def parse_table(text: str) -> tuple[int, int]:
     """'RxC' -> (rows, cols)."""
     try:
@@ -273,6 +315,9 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--json", type=Path, help="write the figures here")
     parser.add_argument("--png", type=Path, help="write a picture of the table at its busiest here")
     parser.add_argument("--gif", type=Path, help="write an animation here")
+    parser.add_argument(
+        "--graph", action="store_true", help="run the real nodes over DDS (conveyor_controller, conveyor_sim)"
+    )
     return parser.parse_args(argv)
 
 
@@ -293,8 +338,12 @@ def main(argv: list[str] | None = None) -> int:
         warmup=min(20.0, args.seconds / 4),
         frame_every=0.2 if args.gif else 0.0,
     )
-    conveyor = Conveyor(setup)
-    result = conveyor.run()
+    try:
+        conveyor = Conveyor(setup)
+    except ValueError as exc:
+        print(f"conveyor: {exc}", file=sys.stderr)
+        return 2
+    result = graph_result(setup) if args.graph else conveyor.run()
     summary = result.summary()
     print(json.dumps(summary, indent=2))
     if args.json:

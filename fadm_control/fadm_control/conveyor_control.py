@@ -98,6 +98,7 @@ class ControlCycle:
     moving: NDArray[np.bool_]  # (m,)
     decision: MultiDecision | None  # every cell's setpoints, when mapped
     placed: list[int]  # settled at their out-feed goal for `dwell` cycles: to be taken off
+    goals: dict[int, Pose]  # the goal each routed object with a pose is driven to now
     traffic_ms: float
     controller_ms: float
 
@@ -105,6 +106,7 @@ class ControlCycle:
 @dataclass
 class _Known:
     destination: Pose
+    announced: Pose  # where it was added
     estimate: Pose | None = None
     seen: float = -math.inf  # s, when its last pose held
     settled: int = 0  # cycles within the placement tolerance
@@ -179,10 +181,14 @@ class ConveyorControl:
         return int(new.sum())
 
     def add(self, ident: int, pose: Pose, destination: Pose) -> str | None:
-        """Take object `ident` at `pose` to `destination`; why not, or None."""
+        """Take object `ident` at `pose` to `destination`; why not, or None. The same request
+        again is accepted again (a service call re-sent when its answer was lost)."""
+        known = self.known.get(ident)
+        if known is not None and (known.announced, known.destination) == (pose, destination):
+            return None
         reason = self.traffic.add(ident, pose, destination)
         if reason is None:
-            self.known[ident] = _Known(destination)
+            self.known[ident] = _Known(destination, pose)
             self.unannounced.pop(ident, None)
         return reason
 
@@ -233,7 +239,15 @@ class ConveyorControl:
         end = time.perf_counter()
         placed = [i for i in ids if self._settled(i)]
         return ControlCycle(
-            ids, estimates, twists, moving, decision, placed, 1e3 * (middle - begin), 1e3 * (end - middle)
+            ids,
+            estimates,
+            twists,
+            moving,
+            decision,
+            placed,
+            goals,
+            1e3 * (middle - begin),
+            1e3 * (end - middle),
         )
 
     def _settled(self, ident: int) -> bool:
@@ -251,17 +265,14 @@ class ConveyorControl:
         return known.settled >= s.dwell
 
     def status(self, ident: int, now: float) -> Status:
-        """What is known of object `ident` at `now` (s)."""
+        """What is known of object `ident` at `now` (s); ARRIVED once placed (settled at its goal)."""
         known = self.known.get(ident)
         if known is None:
             return Status.UNANNOUNCED
         if now - known.seen > self.setup.pose_timeout + 1e-9:
             return Status.LOST
-        if self.traffic.arrived(ident):
+        if known.settled >= self.setup.dwell:
             return Status.ARRIVED
         tracked = self.traffic.objects[ident]
-        return (
-            Status.WAITING
-            if tracked.waiting_since is not None and tracked.reached == tracked.front
-            else Status.MOVING
-        )
+        waiting = tracked.waiting_since is not None and tracked.reached == tracked.front
+        return Status.WAITING if waiting else Status.MOVING

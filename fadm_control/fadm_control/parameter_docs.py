@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from fadm_control.pose_filter import POSE_FILTER_SCHEMA
 from fadm_core.config import CONTROLLER_SCHEMA, node_defaults
+from fadm_core.conveyor_setup import CONVEYOR_SCHEMA, ConveyorSetup
 from fadm_core.schema import Schema, markdown
 from fadm_drivers.camera_config import CAMERA_SCHEMA, MARKER_POSE_SCHEMA
 from fadm_drivers.driver_config import DRIVER_SCHEMA, EMULATOR_SCHEMA
@@ -26,10 +27,11 @@ SCHEMAS: tuple[Schema, ...] = (
 
 
 def parameters_markdown() -> str:
-    """The text of docs/parameters.md."""
-    return markdown(
-        SCHEMAS, {schema.node: node_defaults(schema.node) for schema in SCHEMAS}, "config/fadm.yaml"
-    )
+    """The text of docs/parameters.md: the nodes of config/fadm.yaml, then the conveyor's two
+    nodes, whose defaults are the scenario's (ConveyorSetup), shared by the one-process runner."""
+    defaults = {schema.node: node_defaults(schema.node) for schema in SCHEMAS}
+    defaults[CONVEYOR_SCHEMA.node] = ConveyorSetup().parameters()
+    return markdown((*SCHEMAS, CONVEYOR_SCHEMA), defaults, "config/fadm.yaml")
 
 
 if __name__ == "__main__":

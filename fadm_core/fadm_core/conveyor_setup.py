@@ -146,7 +146,7 @@ def _boolean(name: str, description: str) -> Param:
 # The graph's nodes' parameters: the scenario but for what only the runner uses (arrivals, length,
 # pictures). Every one is fixed while the nodes run: they build the table from them once.
 CONVEYOR_SCHEMA = Schema(
-    "conveyor",
+    "conveyor_controller and conveyor_sim (defaults: fadm_core.conveyor_setup.ConveyorSetup, not the file)",
     {
         p.name: p
         for p in (

@@ -19,6 +19,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
+RESEND_AFTER = 2.0  # s without an answer before an idempotent service request is sent again
+
 
 @dataclass
 class Inbox:
@@ -65,6 +67,7 @@ class Probe:
         self.node = Node(name, context=self.context)
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._clients: dict[str, Any] = {}
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._running = True
         self._thread.start()
@@ -86,6 +89,43 @@ class Probe:
         inbox = Inbox(decode=lambda data: deserialize_message(data, msg_type))
         self.node.create_subscription(msg_type, topic, inbox.add, qos, raw=True)
         return inbox
+
+    def call(
+        self,
+        service_type: Any,
+        name: str,
+        request: Any,
+        wait: Callable[[Callable[[], bool], float, str], None],
+        *,
+        idempotent: bool,
+        timeout: float = 10.0,
+    ) -> Any:
+        """The answer of service `name` to `request`, waited for with `wait(condition, timeout,
+        what)` (a Graph's, which also fails when a node dies).
+
+        One client per service for the probe's life: a new client's request can reach a server
+        that has not yet discovered the client's reply reader (for seconds on a loaded machine),
+        and the answer is then lost. So an `idempotent` request is also sent again after every
+        RESEND_AFTER s without an answer; others (a lifecycle transition) are sent once."""
+        client = self._clients.get(name)
+        if client is None:
+            client = self._clients[name] = self.node.create_client(service_type, name)
+        wait(lambda: client.wait_for_service(timeout_sec=0.1), 20, f"service {name}")
+        future = client.call_async(request)
+        resend_at = time.monotonic() + RESEND_AFTER
+
+        def answered() -> bool:
+            nonlocal future, resend_at
+            if future.done():
+                return True
+            if idempotent and time.monotonic() >= resend_at:
+                client.remove_pending_request(future)
+                future = client.call_async(request)
+                resend_at = time.monotonic() + RESEND_AFTER
+            return False
+
+        wait(answered, timeout, f"the answer of {name}")
+        return future.result()
 
     def publisher(self, msg_type: Any, topic: str, qos: QoSProfile | int = 10) -> Any:
         return self.node.create_publisher(msg_type, topic, qos)

@@ -17,6 +17,8 @@ pytestmark = pytest.mark.graph
     [
         ("fadm_control", "controller", []),
         ("fadm_sim", "sim", []),
+        ("fadm_control", "conveyor_controller", []),
+        ("fadm_sim", "conveyor_sim", []),
         # Ports and links of this test's own, not the defaults a real table or another run may use.
         ("fadm_drivers", "serial_driver", ["-p", "port:={tmp}/no-such-adapter"]),
         ("fadm_drivers", "board_emulator", ["-p", "link:={tmp}/bus"]),
@@ -38,3 +40,13 @@ def test_fadm_help(ros2: Ros2) -> None:
     result = ros2.run("run", "fadm_control", "fadm", "--help")
     assert result.returncode == 0, result.stdout
     assert "usage: fadm" in result.stdout and "bringup" in result.stdout
+
+
+def test_the_interfaces_for_many_objects_are_shown(ros2: Ros2) -> None:
+    listed = ros2.run("interface", "package", "fadm_msgs")
+    assert listed.returncode == 0, listed.stdout
+    assert {"fadm_msgs/msg/ObjectPoses", "fadm_msgs/msg/ObjectMotions", "fadm_msgs/srv/AddObject"} <= set(
+        listed.stdout.split()
+    )
+    shown = ros2.run("interface", "show", "fadm_msgs/msg/ObjectStates")
+    assert shown.returncode == 0 and "uint8 UNANNOUNCED = 4" in shown.stdout, shown.stdout

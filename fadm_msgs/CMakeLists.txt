@@ -1,0 +1,20 @@
+cmake_minimum_required(VERSION 3.8)
+project(fadm_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/ObjectPose.msg"
+  "msg/ObjectPoses.msg"
+  "msg/ObjectMotion.msg"
+  "msg/ObjectMotions.msg"
+  "msg/ObjectState.msg"
+  "msg/ObjectStates.msg"
+  "srv/AddObject.srv"
+  "srv/RemoveObject.srv"
+  DEPENDENCIES std_msgs)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
