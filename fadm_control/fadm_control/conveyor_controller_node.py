@@ -59,7 +59,10 @@ class ConveyorControllerNode(Node):
         self._motions = self.create_publisher(ObjectMotions, "objects/motions", STREAM_PUBLISH_QOS)
         self._states = self.create_publisher(ObjectStates, "objects/states", STREAM_PUBLISH_QOS)
         self._diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(JointState, "cell_states", self._on_cell_states, STREAM_SUBSCRIBE_QOS)
+        # Taken serialized: decoding a JointState of every cell the general way costs milliseconds.
+        self.create_subscription(
+            JointState, "cell_states", self._on_cell_states, STREAM_SUBSCRIBE_QOS, raw=True
+        )
         self.create_subscription(ObjectPoses, "objects/poses", self._on_poses, STREAM_SUBSCRIBE_QOS)
         self.create_service(AddObject, "objects/add", self._on_add)
         self.create_service(RemoveObject, "objects/remove", self._on_remove)
@@ -88,16 +91,16 @@ class ConveyorControllerNode(Node):
         response.reason = reason or ""
         return response
 
-    def _on_cell_states(self, msg: JointState) -> None:
+    def _on_cell_states(self, data: bytes) -> None:
         try:
-            steer, _, _, wheel_rate, present = self._codec.unpack(msg)
+            stamp, steer, _, _, wheel_rate, present = self._codec.unpack_bytes(data)
         except ValueError as exc:
             self.get_logger().warning(f"cell_states refused: {exc}", throttle_duration_sec=1.0)
             return
         self._measured_steer[present] = steer[present]
         heard = present & np.isfinite(wheel_rate)
         commanded = np.where(heard, self._commanded, 0.0)
-        self.control.learn(stamp_to_seconds(msg.header.stamp), commanded, np.where(heard, wheel_rate, 0.0))
+        self.control.learn(stamp, commanded, np.where(heard, wheel_rate, 0.0))
 
     def _on_poses(self, msg: ObjectPoses) -> None:
         try:

@@ -152,7 +152,7 @@ class ConveyorSimNode(Node):
         a = self.actuators
         wheel_rate = np.where(self.dead, 0.0, a.wheel_rate)
         self._states.publish(
-            self._codec.states(stamp, a.steer_angle, a.steer_rate, a.wheel_angle, wheel_rate)
+            self._codec.states_bytes(stamp, a.steer_angle, a.steer_rate, a.wheel_angle, wheel_rate)
         )
 
     def _seen(self, pose: tuple[float, float, float]) -> tuple[float, float, float]:

@@ -123,7 +123,9 @@ def test_the_graphs_objects_interfaces_refuse_bad_input_and_keep_clear_of_unknow
     last = motions.last()
     assert all(m.id != 1 for m in last.objects), "a lost object's cells are still commanded"
     # Its last slots stay held: a destination there is refused.
-    lost_at = grid.slot_of(state(1).x, state(1).y)
+    last_seen = state(1)
+    assert last_seen is not None
+    lost_at = grid.slot_of(last_seen.x, last_seen.y)
     assert lost_at is not None
     held = add("objects/add", 4, ins[1], lost_at)
     assert not held.accepted and "object 1" in held.reason

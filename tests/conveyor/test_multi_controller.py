@@ -103,9 +103,9 @@ def test_acceleration_and_braking_limits() -> None:
 def test_a_driver_mapping_its_own_cells_from_per_object_motions_commands_what_the_controller_does() -> None:
     """The decentralised command: the twists `plan` gives (what `fadm_msgs/ObjectMotions`
     carries), mapped by another process's ObjectCells, set every cell as `update` does."""
-    options = {"presteer_distance": 0.5, "spin_ahead": True, "accel_max": 2.5, "brake_accel": 1.75}
-    central = controller(**options)
-    planner = controller(**options)
+    central, planner = (
+        controller(presteer_distance=0.5, spin_ahead=True, accel_max=2.5, brake_accel=1.75) for _ in range(2)
+    )
     driver = ObjectCells(
         LAYOUT,
         SQUARE,
