@@ -195,7 +195,13 @@ class Conveyor:
             x, y = self.grid.centre(slot)
             jitter = self.rng.normal(0.0, 1.0, 3) * (0.002, 0.002, 0.005)
             pose = (x + float(jitter[0]), y + float(jitter[1]), float(jitter[2]))
-            out = self.out_slots[int(self.rng.integers(len(self.out_slots)))]
+            usable = self.control.usable_out_slots
+            if not usable:
+                self.queues[k] -= 1
+                self.result.refused += 1
+                self.result.refusals.append("every out-feed is out of service (dead cells)")
+                continue
+            out = usable[int(self.rng.integers(len(usable)))]
             destination = (*self.grid.centre(out), 0.0)
             ident = self.next_ident
             self.next_ident += 1

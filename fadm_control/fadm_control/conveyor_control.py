@@ -164,12 +164,24 @@ class ConveyorControl:
 
     def set_dead(self, dead: NDArray[np.bool_]) -> None:
         """Cells whose wheel is stuck: never commanded, and slots where too many of a parcel's
-        cells are dead are blocked for routes (but for the feeds: parcels come and go there)."""
+        cells are dead are blocked for routes but for the in-feeds (parcels arrive there
+        regardless). An out-feed on a blocked slot is out of service: no parcel is sent there
+        (`out_of_service`), and none passes, as a parcel pinned there would close its lane."""
         self.dead = np.asarray(dead, dtype=bool).copy()
         self.controller.set_dead(self.dead)
         s = self.setup
         blocked = blocked_slots(self.grid, self.cells, self.dead, s.parcel.vertices, s.max_dead_share)
-        self.traffic.blocked = blocked - set(self.in_slots) - set(self.out_slots)
+        self.traffic.blocked = blocked - set(self.in_slots)
+
+    @property
+    def out_of_service(self) -> set[Slot]:
+        """The out-feeds on blocked slots."""
+        return set(self.out_slots) & self.traffic.blocked
+
+    @property
+    def usable_out_slots(self) -> list[Slot]:
+        """The out-feeds parcels may be sent to."""
+        return [slot for slot in self.out_slots if slot not in self.traffic.blocked]
 
     def learn(self, now: float, commanded: FloatArray, measured: FloatArray) -> int:
         """Take the wheel rates (rad/s per cell) commanded and reported at `now` (s); how many

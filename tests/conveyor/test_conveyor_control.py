@@ -110,3 +110,21 @@ def test_object_messages_carry_ids_and_refuse_what_cannot_be_acted_on() -> None:
     other.header.frame_id = "camera"
     with pytest.raises(ValueError, match="frame"):
         poses_from_msg(other)
+
+
+def test_an_out_feed_over_dead_cells_is_out_of_service_and_closed_to_traffic() -> None:
+    """A parcel pinned there by the dead wheels would close the lane through it for good."""
+    healthy = ConveyorControl(SETUP)
+    out = healthy.out_slots[0]
+    x, y = healthy.grid.centre(out)
+    layout = SETUP.layout
+    dead = np.hypot(layout.x - x, layout.y - y) < 0.2  # the cells under a parcel there
+    control = ConveyorControl(SETUP, dead)
+    assert control.out_of_service == {out} and out not in control.usable_out_slots
+    start = (*control.grid.centre(control.in_slots[0]), 0.0)
+    reason = control.add(1, start, (x, y, 0.0))
+    assert reason is not None and "blocked" in reason
+    assert all(
+        out not in control.traffic._route(control.in_slots[0], o, avoid_static=True)
+        for o in control.usable_out_slots
+    )
