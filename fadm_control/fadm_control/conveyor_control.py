@@ -155,6 +155,7 @@ class ConveyorControl:
             period=s.period,
             # A share of the drives' limit: the ramp of the acceleration limit lags the curve.
             brake_accel=0.7 * s.rim_accel_max,
+            waypoint_gain=s.waypoint_gain,
         )
         self.cells = np.column_stack([layout.x, layout.y])
         self.stuck = StuckWheels(layout.count)
@@ -242,12 +243,13 @@ class ConveyorControl:
         estimates = np.array([current[i] for i in ids], dtype=float).reshape(-1, 3)
         targets = np.array([goals.get(i, current[i]) for i in ids], dtype=float).reshape(-1, 3)
         moving = np.array([i in goals for i in ids], dtype=bool)
+        waypoints = np.array([not self.traffic.arrived(i) for i in ids], dtype=bool)
         decision = None
         if map_cells:
-            decision = self.controller.update(estimates, targets, moving, measured_steer, ids)
+            decision = self.controller.update(estimates, targets, moving, measured_steer, ids, waypoints)
             twists = decision.twists
         else:
-            twists, _ = self.controller.plan(estimates, targets, moving, ids)
+            twists, _ = self.controller.plan(estimates, targets, moving, ids, waypoints)
         end = time.perf_counter()
         placed = [i for i in ids if self._settled(i)]
         return ControlCycle(

@@ -55,6 +55,7 @@ class MultiObjectController:
         accel_max: float = math.inf,
         period: float = 0.01,
         brake_accel: float = math.inf,
+        waypoint_gain: float = 1.0,
     ) -> None:
         self.cells = ObjectCells(
             layout,
@@ -70,6 +71,7 @@ class MultiObjectController:
         self.max_wheel_speed = max_wheel_speed
         self.accel_max, self.period = accel_max, period
         self.brake_accel = brake_accel
+        self.waypoint_gain = waypoint_gain
         # The last commanded twists (m, 3) by object id (sorted).
         self._last: tuple[NDArray[np.int64], FloatArray] = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
 
@@ -78,16 +80,27 @@ class MultiObjectController:
         self.cells.set_dead(dead)
 
     def plan(
-        self, poses: FloatArray, goals: FloatArray, moving: NDArray[np.bool_], ids: Sequence[int] = ()
+        self,
+        poses: FloatArray,
+        goals: FloatArray,
+        moving: NDArray[np.bool_],
+        ids: Sequence[int] = (),
+        waypoints: NDArray[np.bool_] | None = None,
     ) -> tuple[NDArray[np.float64], Claim | None]:
         """Each object's commanded twist ((m, 3): centre velocity m/s, yaw rate rad/s) for objects
         at `poses` ((m, 3): x, y m, yaw rad) driven to `goals` ((m, 3)); zero for objects not
         `moving` ((m,) bool: lost, or with no goal). Also the cells they claim (None for none).
-        `ids`: the objects' ids, which the acceleration limit needs (`accel_max`)."""
+        `ids`: the objects' ids, which the acceleration limit needs (`accel_max`). `waypoints`
+        ((m,) bool): goals that are not the object's last (a corner of its route), approached
+        with the translation gains times `waypoint_gain`: on the braking curve rather than the
+        law's slower exponential tail."""
         if not poses.shape[0]:
             return np.zeros((0, 3)), None
         claim = self.cells.claim(poses)
-        law_twists = self._braked(poses, goals, self._twists(poses, goals))
+        twists = self._twists(poses, goals)
+        if waypoints is not None:
+            twists[waypoints, :2] *= self.waypoint_gain
+        law_twists = self._braked(poses, goals, twists)
         vx, vy = self.cells.rigid(claim.index, poses, law_twists)
         live = claim.claimed & ~self.cells.dead[claim.index] & moving[:, None]
         fastest = np.where(live, np.hypot(vx, vy), 0.0).max(axis=1)
@@ -103,10 +116,11 @@ class MultiObjectController:
         moving: NDArray[np.bool_],
         measured_steer: FloatArray | None = None,
         ids: Sequence[int] = (),
+        waypoints: NDArray[np.bool_] | None = None,
     ) -> MultiDecision:
         """`plan`, and its twists mapped to setpoints for every cell (`ObjectCells.setpoints`,
         where `measured_steer` is explained)."""
-        twists, claim = self.plan(poses, goals, moving, ids)
+        twists, claim = self.plan(poses, goals, moving, ids, waypoints)
         mapped = self.cells.setpoints(poses, twists, moving, measured_steer, claim)
         return MultiDecision(mapped.commands, twists, mapped.owner, mapped.presteered, mapped.conflicts)
 

@@ -45,6 +45,7 @@ class ConveyorSetup:
     rim_accel_max: float = 2.5  # m/s^2
     steer_rate_max: float = 8.0  # rad/s
     gain: float = 5.0  # 1/s, k1 = k2 = k3
+    waypoint_gain: float = 4.0  # the translation gains' factor towards a corner of the route
     rate_hz: float = 100.0  # control, camera and physics
     noise_xy: float = 0.0003  # m, camera standard deviation per axis
     noise_yaw: float = 0.001  # rad
@@ -172,6 +173,7 @@ CONVEYOR_SCHEMA = Schema(
             positive("rim_accel_max", "top rim acceleration of a wheel", "m/s^2", read_only=True),
             positive("steer_rate_max", "top steering rate", "rad/s", read_only=True),
             positive("gain", "the law's gains k1 = k2 = k3", "1/s", maximum=100.0, read_only=True),
+            positive("waypoint_gain", "factor on k1, k2 towards a corner of the route", "", read_only=True),
             positive("rate_hz", "control, camera and physics rate", "Hz", read_only=True),
             non_negative("noise_xy", "camera noise, standard deviation per axis", "m", read_only=True),
             non_negative("noise_yaw", "camera noise, standard deviation of the yaw", "rad", read_only=True),

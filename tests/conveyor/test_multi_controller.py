@@ -134,3 +134,12 @@ def test_a_driver_mapping_its_own_cells_from_per_object_motions_commands_what_th
         assert np.array_equal(mapped.owner, expected.owner)
         assert cycle > 0 or np.count_nonzero(mapped.commands.wheel_rate) > 10
         poses = poses + twists * 0.01
+
+
+def test_a_corner_of_the_route_is_approached_faster_than_the_last_goal_and_still_braked() -> None:
+    poses = np.array([[0.0, 0.0, 0.0], [0.0, 0.6, 0.0]])
+    goals = poses + np.array([0.05, 0.0, 0.0])
+    control = controller(waypoint_gain=4.0, brake_accel=1.75)
+    twists, _ = control.plan(poses, goals, np.array([True, True]), waypoints=np.array([True, False]))
+    assert twists[1, 0] == pytest.approx(GAINS.k1 * 0.05)  # the law's own speed at the last goal
+    assert twists[0, 0] == pytest.approx(min(4.0 * GAINS.k1 * 0.05, np.sqrt(2.0 * 1.75 * 0.05)))
