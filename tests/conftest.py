@@ -17,7 +17,7 @@ signal.signal(signal.SIGTERM, signal.default_int_handler)
 # The folders whose modules run longest, mostly waiting on wall time (hardware in the loop,
 # graphs paced at real time), go to the workers first (with `--no-loadscope-reorder`, xdist
 # hands out modules in this order): one of them started last would run alone at the end.
-LONGEST_FIRST = ("hil", "ros2cli", "loop", "faults", "tools")
+LONGEST_FIRST = ("hil", "ros2cli", "loop", "faults", "tools", "conveyor")
 TESTS = Path(__file__).parent
 
 

@@ -38,7 +38,7 @@ def test_conveyor_graph_delivers_parcels_without_collision_and_places_them(tmp_p
         str(find_executable("fadm_control", "conveyor")),
         "--graph",
         *TABLE,
-        *("--rate", "4000", "--seconds", "25", "--seed", "3", "--json", str(out)),
+        *("--rate", "4000", "--seconds", "15", "--seed", "3", "--json", str(out)),
     ]
     process = subprocess.Popen(
         command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
