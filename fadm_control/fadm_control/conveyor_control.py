@@ -21,7 +21,7 @@ from fadm_control.multi_controller import MultiDecision, MultiObjectController
 from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, slot_grid
 from fadm_core.arrays import FloatArray
 from fadm_core.config import Law
-from fadm_core.conveyor_setup import STEER_HOLD_SPEED, ConveyorSetup
+from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.se2 import wrap_scalar
 
 # A wheel counts as stuck when it turns at less than this share of its commanded rate ...
@@ -141,16 +141,9 @@ class ConveyorControl:
             stuck_after=s.stuck_after,
         )
         self.controller = MultiObjectController(
-            layout,
-            s.parcel.vertices,
+            s.object_cells(),
             s.gains,
             Law.OBJECT_CENTRED,
-            max_wheel_speed=s.rim_speed_max,
-            steer_hold_speed=STEER_HOLD_SPEED,
-            wheel_radius=s.wheel_radius,
-            claim_margin=s.claim_margin,
-            presteer_distance=s.slot_size if s.presteer else 0.0,
-            spin_ahead=s.spin_ahead,
             accel_max=s.rim_accel_max,
             period=s.period,
             # A share of the drives' limit: the ramp of the acceleration limit lags the curve.

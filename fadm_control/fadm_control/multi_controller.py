@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fadm_core.arrays import FloatArray
-from fadm_core.config import CellLayout, Law
+from fadm_core.config import Law
 from fadm_core.law import CellSetpoints, Gains
 from fadm_core.object_cells import Claim, ObjectCells
 from fadm_core.se2 import wrap_angle
@@ -37,38 +37,24 @@ class MultiDecision:
 
 
 class MultiObjectController:
-    """Commands the cells of grid `layout` for objects of body-frame footprint `vertices` ((k, 2) m)."""
+    """Commands the objects on a grid of cells, each by its own law."""
 
     def __init__(
         self,
-        layout: CellLayout,
-        vertices: NDArray,
+        cells: ObjectCells,
         gains: Gains,
         law: Law,
         *,
-        max_wheel_speed: float,
-        steer_hold_speed: float,
-        wheel_radius: float,
-        claim_margin: float,
-        presteer_distance: float = 0.0,
-        spin_ahead: bool = False,
         accel_max: float = math.inf,
         period: float = 0.01,
         brake_accel: float = math.inf,
         waypoint_gain: float = 1.0,
     ) -> None:
-        self.cells = ObjectCells(
-            layout,
-            vertices,
-            max_wheel_speed=max_wheel_speed,
-            steer_hold_speed=steer_hold_speed,
-            wheel_radius=wheel_radius,
-            claim_margin=claim_margin,
-            presteer_distance=presteer_distance,
-            spin_ahead=spin_ahead,
-        )
+        """`cells`: the table's cells and the objects' shape (`ObjectCells`), as each driver maps
+        them; its top wheel speed is also each object's desaturation limit."""
+        self.cells = cells
         self.gains, self.law = gains, law
-        self.max_wheel_speed = max_wheel_speed
+        self.max_wheel_speed = cells.mapper.max_wheel_speed
         self.accel_max, self.period = accel_max, period
         self.brake_accel = brake_accel
         self.waypoint_gain = waypoint_gain

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -15,15 +17,17 @@ LAYOUT = CellLayout.grid(16, 16, 0.15)
 GAINS = Gains(1.0, 2.0, 3.0)
 
 
-def controller(law: Law = Law.OBJECT_CENTRED, **kwargs: object) -> MultiObjectController:
-    options: dict = {
-        "max_wheel_speed": 100.0,
-        "steer_hold_speed": 1e-6,
-        "wheel_radius": 0.03,
-        "claim_margin": 0.01,
-        **kwargs,
-    }
-    return MultiObjectController(LAYOUT, SQUARE, GAINS, law, **options)
+CELL_OPTIONS = ("max_wheel_speed", "presteer_distance", "spin_ahead")
+
+
+def controller(law: Law = Law.OBJECT_CENTRED, **kwargs: Any) -> MultiObjectController:
+    """A controller on LAYOUT for SQUARE objects; `kwargs` for it or (CELL_OPTIONS) for its cells."""
+    cells = {"max_wheel_speed": 100.0, **{k: v for k, v in kwargs.items() if k in CELL_OPTIONS}}
+    own = {k: v for k, v in kwargs.items() if k not in CELL_OPTIONS}
+    mapping = ObjectCells(
+        LAYOUT, SQUARE, steer_hold_speed=1e-6, wheel_radius=0.03, claim_margin=0.01, **cells
+    )
+    return MultiObjectController(mapping, GAINS, law, **own)
 
 
 @pytest.mark.parametrize("law", list(Law))
