@@ -41,7 +41,6 @@ from fadm_sim.conveyor_physics import ConveyorPhysics
 @dataclass
 class _Parcel:
     ident: int
-    destination: Pose
     entered: float  # s
 
 
@@ -67,6 +66,7 @@ class ConveyorResult:
     traffic_ms: list[float] = field(default_factory=list)
     physics_ms: list[float] = field(default_factory=list)
     deadlocks: int = 0
+    diverted: int = 0  # parcels sent to another out-feed: theirs was cut off for good
     blocked_slots: int = 0
     dead_cells: int = 0
     wall_s: float = 0.0
@@ -104,6 +104,7 @@ class ConveyorResult:
             "controller_conflicts": self.controller_conflicts,
             "unsupported_steps": self.unsupported_steps,
             "deadlocks": self.deadlocks,
+            "diverted": self.diverted,
             "min_gap_m": None if math.isinf(self.min_gap) else round(self.min_gap, 5),
             "placement_error_mm_p99": _p99(self.placement_mm),
             "placement_error_deg_p99": _p99(self.placement_deg),
@@ -175,6 +176,7 @@ class Conveyor:
                 result.frames.append(self._snapshot())
         result.wall_s = time.perf_counter() - begin
         result.deadlocks = self.traffic.deadlocks
+        result.diverted = self.traffic.diverted
         return result
 
     def _snapshot(self) -> list[tuple[int, float, float, float]]:
@@ -212,7 +214,7 @@ class Conveyor:
                 self.result.refusals.append(reason)
                 continue
             self.physics.spawn(ident, pose)
-            self.parcels[ident] = _Parcel(ident, destination, now)
+            self.parcels[ident] = _Parcel(ident, now)
 
     def _cycle(self, now: float) -> None:
         s, result = self.setup, self.result
@@ -250,12 +252,12 @@ class Conveyor:
     def _take_off(self, now: float, ident: int) -> None:
         """An out-feed takes parcel `ident`, settled at its goal: its true error is recorded."""
         s, result = self.setup, self.result
-        goal = self.parcels.pop(ident)
+        parcel = self.parcels.pop(ident)
         true = self.physics.bodies[ident].pose
-        destination = goal.destination
+        destination = self.control.destination(ident)  # traffic may have diverted it
         result.placement_mm.append(1e3 * math.hypot(true[0] - destination[0], true[1] - destination[1]))
         result.placement_deg.append(math.degrees(abs(wrap_scalar(float(true[2]) - destination[2]))))
-        result.transit_s.append(now - goal.entered)
+        result.transit_s.append(now - parcel.entered)
         result.delivered += 1
         result.delivered_after_warmup += int(now >= s.warmup)
         self.physics.remove(ident)
@@ -286,6 +288,7 @@ def graph_result(setup: ConveyorSetup) -> ConveyorResult:
         transit_s=figures["transit_s"],
         controller_ms=[float(controller["controller_ms_p99"])] if controller.get("controller_ms_p99") else [],
         deadlocks=int(controller.get("deadlocks", -1)),
+        diverted=int(controller.get("diverted", -1)),
         dead_cells=int(sim.get("dead_cells", -1)),
         wall_s=figures["wall_s"],
         frames=figures["frames"],

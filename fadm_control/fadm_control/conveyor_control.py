@@ -105,7 +105,7 @@ class ControlCycle:
 
 @dataclass
 class _Known:
-    destination: Pose
+    requested: Pose  # the destination it was added with
     announced: Pose  # where it was added
     estimate: Pose | None = None
     seen: float = -math.inf  # s, when its last pose held
@@ -190,13 +190,17 @@ class ConveyorControl:
         """Take object `ident` at `pose` to `destination`; why not, or None. The same request
         again is accepted again (a service call re-sent when its answer was lost)."""
         known = self.known.get(ident)
-        if known is not None and (known.announced, known.destination) == (pose, destination):
+        if known is not None and (known.announced, known.requested) == (pose, destination):
             return None
         reason = self.traffic.add(ident, pose, destination)
         if reason is None:
             self.known[ident] = _Known(destination, pose)
             self.unannounced.pop(ident, None)
         return reason
+
+    def destination(self, ident: int) -> Pose:
+        """Where object `ident` goes: the one it was added with, unless traffic diverted it."""
+        return self.traffic.objects[ident].final
 
     def remove(self, ident: int) -> str | None:
         """Forget object `ident` (taken off); why not, or None."""
@@ -263,7 +267,7 @@ class ConveyorControl:
         if not self.traffic.arrived(ident) or known.estimate is None:
             known.settled = 0
             return False
-        goal, estimate = known.destination, known.estimate
+        goal, estimate = self.destination(ident), known.estimate
         close = (
             math.hypot(estimate[0] - goal[0], estimate[1] - goal[1]) <= s.placement_xy
             and abs(wrap_scalar(estimate[2] - goal[2])) <= s.placement_yaw

@@ -139,7 +139,7 @@ class ConveyorControllerNode(Node):
             if goal is not None:
                 state.goal_x, state.goal_y, state.goal_yaw = goal
             if known is not None:
-                state.destination_x, state.destination_y, state.destination_yaw = known.destination
+                state.destination_x, state.destination_y, state.destination_yaw = control.destination(ident)
             msg.objects.append(state)
         return msg
 
@@ -168,6 +168,7 @@ class ConveyorControllerNode(Node):
             "unannounced": str(len(control.unannounced)),
             "cycles": str(self._cycles),
             "deadlocks": str(control.traffic.deadlocks),
+            "diverted": str(control.traffic.diverted),
             "dead_cells": str(int(control.stuck.stuck.sum())),
             "blocked_slots": str(len(control.traffic.blocked)),
             "cell_conflicts": str(self._conflicts),

@@ -69,7 +69,7 @@ class GraphRun:
             "frames": [],
             "busiest": [],
         }
-        self._entered: dict[int, tuple[float, Pose]] = {}  # id -> (sim time, destination)
+        self._entered: dict[int, float] = {}  # id -> sim time it was put on the table
 
     def run(self) -> dict[str, Any]:
         s = self.setup
@@ -134,7 +134,8 @@ class GraphRun:
                     and item.id not in removing
                 ):
                     removing.add(item.id)
-                    self._take_off(now, item.id, on_table, call)
+                    destination = (item.destination_x, item.destination_y, item.destination_yaw)
+                    self._take_off(now, item.id, destination, on_table, call)
             removing &= set(self._entered)
             for k, slot in enumerate(self.in_slots):
                 while arrivals[k] <= now:
@@ -168,7 +169,7 @@ class GraphRun:
                     figures["refused"] += 1
                     figures["refusals"].append(placed.reason)
                     continue
-                self._entered[request.id] = (now, destination)
+                self._entered[request.id] = now
             time.sleep(FEED_PERIOD)
         sim = _diagnostic(diagnostics.get("conveyor_sim"), "conveyor_sim")
         controller = _diagnostic(diagnostics.get("conveyor_controller"), "conveyor_controller")
@@ -188,11 +189,12 @@ class GraphRun:
         self,
         now: float,
         ident: int,
+        destination: Pose,
         on_table: dict[int, Pose],
         call: Callable[[str, Any], Any],
     ) -> None:
         s, figures = self.setup, self.figures
-        entered, destination = self._entered.pop(ident)
+        entered = self._entered.pop(ident)
         true = on_table.get(ident)
         if true is not None:
             figures["placement_mm"].append(

@@ -205,6 +205,7 @@ class Traffic:
         self.holder: dict[Slot, int] = {}
         self.deadlocks = 0  # objects that waited longer than stall_limit (each counted once)
         self.conflicts = 0  # unannounced objects seen in slots reserved for another
+        self.diverted = 0  # objects sent to another out-feed, theirs cut off for good
         self._stalled: set[int] = set()
 
     # -- objects in and out -------------------------------------------------------------------
@@ -377,8 +378,26 @@ class Traffic:
         return not other.routed or other.lost or other.stuck or parked
 
     def _replan(self, tracked: Tracked) -> None:
-        """A new route from the front slot around the slots that never free, if there is one."""
-        rest = self._route(tracked.route[tracked.front], tracked.route[-1], avoid_static=True)
+        """A new route from the front slot around the slots that never free, if there is one; if
+        there is none and the destination is an out-feed, the nearest out-feed still reachable
+        (the parcel is diverted, counted in `diverted`): on one-way lanes an object that never
+        moves can cut a destination off for good, and the parcels queued for it would wait for
+        ever."""
+        front = tracked.route[tracked.front]
+        rest = self._route(front, tracked.route[-1], avoid_static=True)
+        if not rest and tracked.out_feed:
+            reachable = [
+                route
+                for route in (
+                    self._route(front, slot, avoid_static=True)
+                    for slot in sorted(self.out_feeds - self.blocked - {tracked.route[-1]})
+                )
+                if route
+            ]
+            if reachable:
+                rest = min(reachable, key=len)
+                tracked.final = (*self.grid.centre(rest[-1]), tracked.final[2])
+                self.diverted += 1
         if rest:
             tracked.route = tracked.route[: tracked.front] + rest
 

@@ -146,3 +146,15 @@ def test_an_object_that_makes_no_progress_counts_as_one_that_never_moves() -> No
     assert world.objects[1].stuck and world._is_static(1)  # routes are then planned round it
     world.update(7.01, {1: (pinned[0] + 0.05, pinned[1], 0.0)})  # it moves again
     assert not world.objects[1].stuck
+
+
+def test_a_parcel_whose_out_feed_is_cut_off_for_good_is_diverted_to_another() -> None:
+    """On one-way lanes an object that never moves can cut a destination off: the parcels bound
+    there would wait for ever. They go to the nearest out-feed still reachable, counted."""
+    world = traffic(out_feeds=[(1, 0), (3, 0)])
+    grid = world.grid
+    assert world.add(1, at(grid, 0, 1), at(grid, 1, 0)) is None
+    assert world.objects[1].route == [(0, 1), (1, 1), (1, 0)]
+    world.observe_unannounced(99, at(grid, 1, 1))  # column 1 runs south: (1, 0) is cut off
+    delivered, _ = drive(world, {1: at(grid, 0, 1)}, 10.0)
+    assert delivered == {1} and world.diverted == 1 and world.deadlocks == 0
