@@ -9,9 +9,9 @@ slots (at most the table's count below), each bound for the east edge, and one c
 - map: the motions to every cell's setpoints (`fadm_core.object_cells`), what one driver of
   the whole table (or the sim) computes; with several drivers, each maps only its own cells.
 The centralised controller (per-cell setpoints) does plan + map. Also timed: physics, one step
-of every object's power-dissipation solve (`fadm_sim.conveyor_physics`) under the mapped
-wheels (the drives as the runner models them), and the sim's real-time factor from the three
-(map, actuators, physics): 10 ms of sim time over the time a step takes.
+of the table (`fadm_sim.conveyor_table`: the drives, then every object's power-dissipation
+solve) under the mapped setpoints, and the sim's real-time factor from map and physics: 10 ms
+of sim time over the time a step takes.
 
 Bytes per cycle, two ways of commanding the cells (CDR, as published):
 - per-cell setpoints: one `cell_commands` JointState (names, positions, velocities), growing
@@ -34,12 +34,11 @@ import numpy as np
 from rclpy.serialization import serialize_message
 
 from fadm_control.conveyor_control import ConveyorControl
-from fadm_core.actuators import CellActuators
 from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.messages import seconds_to_stamp
 from fadm_core.object_messages import motions_to_msg
 from fadm_core.wire import JointStateWire
-from fadm_sim.conveyor_physics import ConveyorPhysics
+from fadm_sim.conveyor_table import ConveyorTable
 
 # cells per side -> objects at once (the targets: 50 on 32x32, 200 on 64x64)
 TABLES = {16: 8, 32: 50, 64: 200, 128: 800}
@@ -69,27 +68,22 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
         assert control.add(ident, poses[ident], (*grid.centre((grid.cols - 1, slot[1])), 0.0)) is None
     idents = sorted(poses)
     cells = control.controller.cells
-    actuators = CellActuators(setup.limits, setup.layout.count)
-    physics = ConveyorPhysics(
-        setup.layout, setup.parcel, setup.mu_roll, setup.mu_lateral, watch_gap=grid.size
-    )
+    table = ConveyorTable(setup, np.zeros(setup.layout.count, dtype=bool))
     for ident in idents:
-        physics.spawn(ident, poses[ident])
+        table.physics.spawn(ident, poses[ident])
     traffic_ms, plan_ms, map_ms, physics_ms, sim_ms = [], [], [], [], []
     motion_bytes = 0
     for k in range(cycles):
-        true = np.array([physics.bodies[i].pose for i in idents])
+        true = np.array([table.physics.bodies[i].pose for i in idents])
         noisy = true + rng.normal(0.0, 0.0003, true.shape)
         cycle = control.cycle(k * 0.01, {i: tuple(noisy[n]) for n, i in enumerate(idents)}, map_cells=False)
         begin = time.perf_counter()
-        mapped = cells.setpoints(cycle.poses, cycle.twists, cycle.moving, actuators.steer_angle)
+        mapped = cells.setpoints(cycle.poses, cycle.twists, cycle.moving, table.actuators.steer_angle)
         mapped_at = time.perf_counter()
-        actuators.checked_step(setup.period, mapped.commands.steer_angle, mapped.commands.wheel_rate)
-        physics_at = time.perf_counter()
-        physics.step(setup.period, actuators.rolling_direction(), actuators.rim_speed(setup.wheel_radius))
+        table.step(mapped.commands.steer_angle, mapped.commands.wheel_rate)
         end = time.perf_counter()
         map_ms.append(1e3 * (mapped_at - begin))
-        physics_ms.append(1e3 * (end - physics_at))
+        physics_ms.append(1e3 * (end - mapped_at))
         sim_ms.append(1e3 * (end - begin))
         traffic_ms.append(cycle.traffic_ms)
         plan_ms.append(cycle.controller_ms)

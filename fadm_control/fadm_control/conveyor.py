@@ -31,11 +31,9 @@ from typing import Any
 import numpy as np
 
 from fadm_control.conveyor_control import ConveyorControl
-from fadm_control.traffic import Pose
-from fadm_core.actuators import CellActuators
 from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.se2 import wrap_scalar
-from fadm_sim.conveyor_physics import ConveyorPhysics
+from fadm_sim.conveyor_table import ConveyorTable
 
 
 @dataclass
@@ -146,10 +144,8 @@ class Conveyor:
         self.grid, self.traffic = self.control.grid, self.control.traffic
         self.in_slots, self.out_slots = self.control.in_slots, self.control.out_slots
         self.spec = s.parcel
-        self.actuators = CellActuators(s.limits, self.layout.count)
-        self.physics = ConveyorPhysics(
-            self.layout, self.spec, s.mu_roll, s.mu_lateral, watch_gap=self.grid.size
-        )
+        self.table = ConveyorTable(s, self.dead)
+        self.physics = self.table.physics
         self.parcels: dict[int, _Parcel] = {}
         self.queues = [0] * len(self.in_slots)
         self.next_ident = 1
@@ -218,16 +214,9 @@ class Conveyor:
 
     def _cycle(self, now: float) -> None:
         s, result = self.setup, self.result
-        estimates: dict[int, Pose] = {}
-        for ident in self.parcels:
-            true = self.physics.bodies[ident].pose
-            noise = self.rng.normal(0.0, 1.0, 3) * (s.noise_xy, s.noise_xy, s.noise_yaw)
-            estimates[ident] = (
-                float(true[0] + noise[0]),
-                float(true[1] + noise[1]),
-                wrap_scalar(float(true[2] + noise[2])),
-            )
-        cycle = self.control.cycle(now, estimates, self.actuators.steer_angle)
+        true = self.table.poses()
+        estimates = {ident: s.seen(true[ident], self.rng) for ident in self.parcels}
+        cycle = self.control.cycle(now, estimates, self.table.actuators.steer_angle)
         assert cycle.decision is not None
         result.traffic_ms.append(cycle.traffic_ms)
         result.controller_ms.append(cycle.controller_ms)
@@ -235,11 +224,8 @@ class Conveyor:
         for ident in cycle.placed:
             self._take_off(now, ident)
         commands = cycle.decision.commands
-        self.actuators.checked_step(self.dt, commands.steer_angle, commands.wheel_rate)
-        rim = self.actuators.rim_speed(s.wheel_radius)
-        rim[self.dead] = 0.0
         begin = time.perf_counter()
-        step = self.physics.step(self.dt, self.actuators.rolling_direction(), rim)
+        step = self.table.step(commands.steer_angle, commands.wheel_rate)
         result.physics_ms.append(1e3 * (time.perf_counter() - begin))
         result.collisions += step.new_collisions
         result.shared_cell_steps += int(step.shared_cells.size > 0)

@@ -17,6 +17,7 @@ from fadm_core.config import ActuatorLimits, CellLayout, ObjectSpec
 from fadm_core.law import Gains
 from fadm_core.object_cells import ObjectCells
 from fadm_core.schema import Kind, Param, Schema, non_negative, positive
+from fadm_core.se2 import wrap_scalar
 from fadm_core.validators import ConfigError, Params
 
 # Wheel speed below which a cell keeps its steering (m/s): far below any parcel's motion.
@@ -109,6 +110,12 @@ class ConveyorSetup:
         if self.dead_fraction > 0.0:
             dead[rng.choice(count, round(self.dead_fraction * count), replace=False)] = True
         return dead
+
+    def seen(self, pose: tuple[float, float, float], rng: np.random.Generator) -> tuple[float, float, float]:
+        """The camera's estimate of a true `pose` (x, y m, yaw rad): Gaussian noise of `noise_xy`
+        per axis and `noise_yaw`, drawn from `rng`."""
+        noise = rng.normal(0.0, 1.0, 3) * (self.noise_xy, self.noise_xy, self.noise_yaw)
+        return pose[0] + float(noise[0]), pose[1] + float(noise[1]), wrap_scalar(pose[2] + float(noise[2]))
 
     def object_cells(self) -> ObjectCells:
         """The mapping of parcels' motions to this table's cells, as the controller maps them."""

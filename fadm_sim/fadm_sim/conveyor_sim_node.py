@@ -23,7 +23,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from fadm_core.actuators import CellActuators
 from fadm_core.conveyor_setup import CONVEYOR_SCHEMA, ConveyorSetup
 from fadm_core.diagnostics import Health, diagnostics
 from fadm_core.footprints import posed
@@ -36,10 +35,10 @@ from fadm_core.node_runtime import (
     run,
 )
 from fadm_core.object_messages import motions_from_msg, poses_to_msg
-from fadm_core.se2 import wrap_scalar
 from fadm_msgs.msg import ObjectMotions, ObjectPoses
 from fadm_msgs.srv import AddObject, RemoveObject
-from fadm_sim.conveyor_physics import ConveyorPhysics, footprint_gap
+from fadm_sim.conveyor_physics import footprint_gap
+from fadm_sim.conveyor_table import ConveyorTable
 
 DIAGNOSTICS_PERIOD = 1.0  # s of wall time
 
@@ -55,8 +54,8 @@ class ConveyorSimNode(Node):
         self.bounds = (layout.x.min(), layout.x.max(), layout.y.min(), layout.y.max())
         self.cells = s.object_cells()
         self.cells.set_dead(self.dead)
-        self.actuators = CellActuators(s.limits, layout.count)
-        self.physics = ConveyorPhysics(layout, s.parcel, s.mu_roll, s.mu_lateral, watch_gap=s.slot_size)
+        self.table = ConveyorTable(s, self.dead)
+        self.physics = self.table.physics
         self._codec = JointCodec(layout.count)
         self._motions: tuple[list[int], np.ndarray, np.ndarray, np.ndarray] = (
             [],
@@ -133,33 +132,22 @@ class ConveyorSimNode(Node):
         # older than pose_timeout stop every cell, as a driver's command watchdog does.
         fresh = (self.steps - self._motions_step) * s.period <= s.pose_timeout
         keep = [k for k, ident in enumerate(ids) if fresh and ident in self.physics.bodies]
-        mapped = self.cells.setpoints(poses[keep], twists[keep], moving[keep], self.actuators.steer_angle)
-        commands = mapped.commands
-        self.actuators.checked_step(s.period, commands.steer_angle, commands.wheel_rate)
-        rim = self.actuators.rim_speed(s.wheel_radius)
-        rim[self.dead] = 0.0
-        step = self.physics.step(s.period, self.actuators.rolling_direction(), rim)
+        a = self.table.actuators
+        mapped = self.cells.setpoints(poses[keep], twists[keep], moving[keep], a.steer_angle)
+        step = self.table.step(mapped.commands.steer_angle, mapped.commands.wheel_rate)
         self.steps += 1
         self.collisions += step.new_collisions
         self.shared_cell_steps += int(step.shared_cells.size > 0)
         self.min_gap = min(self.min_gap, step.min_gap)
         stamp = seconds_to_stamp(self.steps * s.period)
-        truth = {
-            i: (float(b.pose[0]), float(b.pose[1]), float(b.pose[2])) for i, b in self.physics.bodies.items()
-        }
+        truth = self.table.poses()
         self._truth.publish(poses_to_msg(stamp, truth))
-        self._poses.publish(poses_to_msg(stamp, {i: self._seen(pose) for i, pose in truth.items()}))
-        a = self.actuators
-        wheel_rate = np.where(self.dead, 0.0, a.wheel_rate)
+        self._poses.publish(poses_to_msg(stamp, {i: s.seen(pose, self._rng) for i, pose in truth.items()}))
         self._states.publish(
-            self._codec.states_bytes(stamp, a.steer_angle, a.steer_rate, a.wheel_angle, wheel_rate)
+            self._codec.states_bytes(
+                stamp, a.steer_angle, a.steer_rate, a.wheel_angle, self.table.wheel_rate()
+            )
         )
-
-    def _seen(self, pose: tuple[float, float, float]) -> tuple[float, float, float]:
-        """The camera's estimate of a true pose."""
-        s = self.setup
-        noise = self._rng.normal(0.0, 1.0, 3) * (s.noise_xy, s.noise_xy, s.noise_yaw)
-        return pose[0] + float(noise[0]), pose[1] + float(noise[1]), wrap_scalar(pose[2] + float(noise[2]))
 
     def _publish_diagnostics(self) -> None:
         values = {
