@@ -30,9 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from fadm_control.conveyor_control import ConveyorControl
+from fadm_control.conveyor_control import ConveyorControl, placement_error
 from fadm_core.conveyor_setup import ConveyorSetup
-from fadm_core.se2 import wrap_scalar
 from fadm_sim.conveyor_table import ConveyorTable
 
 
@@ -176,10 +175,7 @@ class Conveyor:
         return result
 
     def _snapshot(self) -> list[tuple[int, float, float, float]]:
-        return [
-            (i, float(body.pose[0]), float(body.pose[1]), float(body.pose[2]))
-            for i, body in self.physics.bodies.items()
-        ]
+        return [(i, *pose) for i, pose in self.table.poses().items()]
 
     def _feed(self, now: float) -> None:
         """Arrivals join their in-feed's queue; a free in-feed slot takes the next parcel."""
@@ -239,10 +235,10 @@ class Conveyor:
         """An out-feed takes parcel `ident`, settled at its goal: its true error is recorded."""
         s, result = self.setup, self.result
         parcel = self.parcels.pop(ident)
-        true = self.physics.bodies[ident].pose
-        destination = self.control.destination(ident)  # traffic may have diverted it
-        result.placement_mm.append(1e3 * math.hypot(true[0] - destination[0], true[1] - destination[1]))
-        result.placement_deg.append(math.degrees(abs(wrap_scalar(float(true[2]) - destination[2]))))
+        # Against the destination traffic holds: it may have diverted the parcel.
+        mm, degrees = placement_error(self.table.poses()[ident], self.control.destination(ident))
+        result.placement_mm.append(mm)
+        result.placement_deg.append(degrees)
         result.transit_s.append(now - parcel.entered)
         result.delivered += 1
         result.delivered_after_warmup += int(now >= s.warmup)

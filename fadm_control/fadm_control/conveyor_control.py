@@ -70,6 +70,12 @@ def _spread(length: int, count: int) -> list[int]:
     return sorted({round((k + 0.5) * length / count - 0.5) for k in range(count)})
 
 
+def placement_error(true: Pose, goal: Pose) -> tuple[float, float]:
+    """How far a parcel taken off at its true pose `true` is from its `goal`: (mm, degrees)."""
+    distance = math.hypot(true[0] - goal[0], true[1] - goal[1])
+    return 1e3 * distance, math.degrees(abs(wrap_scalar(true[2] - goal[2])))
+
+
 class StuckWheels:
     """Learns which cells' wheels are stuck from commanded and measured wheel rates (rad/s, per
     cell): a wheel commanded at least STUCK_MIN_RATE that turns at less than STUCK_SHARE of it

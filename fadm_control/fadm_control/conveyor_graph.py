@@ -20,14 +20,13 @@ from typing import Any, TextIO
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 
-from fadm_control.conveyor_control import feed_slots
+from fadm_control.conveyor_control import feed_slots, placement_error
 from fadm_control.traffic import Pose, slot_grid
 from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.graph import Graph, GraphError, NodeSpec, isolated_environment
 from fadm_core.messages import stamp_to_seconds
 from fadm_core.object_messages import poses_from_msg
 from fadm_core.probe import Probe
-from fadm_core.se2 import wrap_scalar
 from fadm_msgs.msg import ObjectPoses, ObjectState, ObjectStates
 from fadm_msgs.srv import AddObject, RemoveObject
 
@@ -197,10 +196,9 @@ class GraphRun:
         entered = self._entered.pop(ident)
         true = on_table.get(ident)
         if true is not None:
-            figures["placement_mm"].append(
-                1e3 * math.hypot(true[0] - destination[0], true[1] - destination[1])
-            )
-            figures["placement_deg"].append(math.degrees(abs(wrap_scalar(true[2] - destination[2]))))
+            mm, degrees = placement_error(true, destination)
+            figures["placement_mm"].append(mm)
+            figures["placement_deg"].append(degrees)
         figures["transit_s"].append(now - entered)
         figures["delivered"] += 1
         figures["delivered_after_warmup"] += int(now >= s.warmup)
