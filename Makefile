@@ -22,13 +22,13 @@ all: build
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
 
-# Byte-compiled ahead, on every core (pip compiles one file at a time): where
-# PYTHONDONTWRITEBYTECODE is set (it is on the machines here), a module is otherwise compiled in
-# every process that imports it, again, and the tests start hundreds of node processes.
-COMPILE := $(BIN)/python -m compileall -q -j 0
+# Bytecode written as modules are first imported, once for every process after: where
+# PYTHONDONTWRITEBYTECODE is set (it is on the machines here), every process that imports a module
+# compiles it again (numpy, rclpy, the messages; pytest's rewritten test modules in every worker),
+# and the tests start hundreds of node processes.
+unexport PYTHONDONTWRITEBYTECODE
 $(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
 	$(BIN)/pip install --quiet --disable-pip-version-check --no-compile -r requirements.in -c constraints.txt
-	$(COMPILE) $(VENV)/lib/python*/site-packages
 	touch $@
 
 # --symlink-install: Python sources are linked, so editing them needs no rebuild; only the
@@ -59,9 +59,10 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Two on two cores: with three beside a CPU burner, the hardware-in-the-loop drivers were starved
-# past their boards' watchdogs (docs/performance.md).
-WORKERS ?= 2
+# Three on two cores: the tests wait on wall time much of theirs. Runs in lockstep are niced
+# (fadm_control.experiment), so that beside them and a busy machine the hardware-in-the-loop
+# drivers keep within their boards' watchdogs (docs/performance.md).
+WORKERS ?= 3
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps
@@ -69,23 +70,31 @@ $(VENV)/.ros2-tools: $(VENV)/.deps
 	else echo "no $(ROS2_TOOLS): tests/ros2cli use a system ros2, or skip (fail under CI=true)"; fi
 
 unit: build $(VENV)/.ros2-tools
-	$(COMPILE) $(SOURCES)
 	$(RUN) python -m pytest -q -n $(WORKERS) --dist loadscope --no-loadscope-reorder --durations=40
 
 bench-smoke: build
 	$(RUN) python bench/run_all.py --smoke --out $(WS)/build/bench-smoke
 
-# The checks run beside the tests, on the CPU the tests leave idle while they wait on wall time
-# (the HIL rigs, the graphs paced to real time); their output, each one's whole, after the tests'.
-CHECKS_LOG := $(WS)/build/checks.log
-test: build
-	@$(MAKE) --no-print-directory -j 3 --output-sync=target lint typecheck bench-smoke > $(CHECKS_LOG) 2>&1 & \
+# The checks run beside the build and the tests, niced: they keep no pace with the wall clock, the
+# HIL rigs and the graphs paced to real time do. ruff and mypy need only the venv; the benchmark
+# smoke starts once the build is done. Their output, each one's whole, after the tests'.
+CHECKS_LOG := $(WS)/log/checks.log
+SMOKE_LOG := $(WS)/log/bench-smoke.log
+test: $(VENV)/.deps
+	@mkdir -p $(WS)/log
+	@nice -n 10 $(MAKE) --no-print-directory -j 2 --output-sync=target lint typecheck > $(CHECKS_LOG) 2>&1 & \
 	checks=$$!; \
-	$(MAKE) --no-print-directory unit; tests=$$?; \
+	$(MAKE) --no-print-directory -j 2 build $(VENV)/.ros2-tools; built=$$?; smoked=1; tests=1; \
+	if [ $$built -eq 0 ]; then \
+		nice -n 10 $(MAKE) --no-print-directory bench-smoke > $(SMOKE_LOG) 2>&1 & smoke=$$!; \
+		$(MAKE) --no-print-directory unit; tests=$$?; \
+		wait $$smoke; smoked=$$?; cat $(SMOKE_LOG); \
+	fi; \
 	wait $$checks; checked=$$?; \
 	cat $(CHECKS_LOG); \
-	if [ $$checked -ne 0 ]; then echo "make test: lint, typecheck or bench-smoke failed (above)"; fi; \
-	[ $$tests -eq 0 ] && [ $$checked -eq 0 ]
+	if [ $$checked -ne 0 ]; then echo "make test: lint or typecheck failed (above)"; fi; \
+	if [ $$built -eq 0 ] && [ $$smoked -ne 0 ]; then echo "make test: bench-smoke failed (above)"; fi; \
+	[ $$built -eq 0 ] && [ $$tests -eq 0 ] && [ $$checked -eq 0 ] && [ $$smoked -eq 0 ]
 
 # docs/parameters.md from the nodes' parameter schemas and config/fadm.yaml.
 docs: build

@@ -48,6 +48,7 @@ PAPER_START: Pose = (0.4, -0.4, 2.6)
 PAPER_GOAL: Pose = (0.0, 0.0, 0.0)
 PAPER_FINAL_ERROR: Pose = (0.01, 0.01, 0.05)
 RECORD_QOS = QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
+LOCKSTEP_NICE = 10  # niceness added to the processes of a run in lockstep (CFS weight about a tenth)
 
 
 @dataclass
@@ -185,6 +186,8 @@ def run_experiment(
     """
     env = isolated_environment()
     wall_clock = bool(hardware)
+    # In lockstep the run keeps its own pace: it yields the CPU to whatever runs in wall time.
+    nice = 0 if wall_clock else LOCKSTEP_NICE
     controller_params = {"law": law, **(controller_overrides or {})}
     sim_params: dict[str, Any] = {"initial_pose": list(start), "start_paused": True}
     if wall_clock:
@@ -208,8 +211,8 @@ def run_experiment(
                 _start_hardware(graph, probe, hardware)
             for spec in pose_source:
                 clocked = {} if wall_clock else {"use_sim_time": True}
-                graph.start(NodeSpec(spec.package, spec.executable, {**clocked, **spec.overrides}))
-            graph.start(NodeSpec("fadm_control", "controller", controller_params))
+                graph.start(NodeSpec(spec.package, spec.executable, {**clocked, **spec.overrides}, nice=nice))
+            graph.start(NodeSpec("fadm_control", "controller", controller_params, nice=nice))
             goal_msg = pose_to_msg(goal, seconds_to_stamp(0.0))
 
             def goal_accepted() -> bool:
@@ -220,7 +223,7 @@ def run_experiment(
                 return False
 
             graph.wait(goal_accepted, 60.0, "the controller to accept the goal")
-            graph.start(NodeSpec("fadm_sim", "sim", sim_params))
+            graph.start(NodeSpec("fadm_sim", "sim", sim_params, nice=nice))
             # Recorded from t = 0: the sim stays paused until the probe hears it.
             graph.wait(lambda: len(truth) > 0, 60.0, "the first true pose from the paused sim")
             pause = probe.node.create_client(SetBool, "sim/pause")

@@ -117,6 +117,9 @@ class NodeSpec:
     overrides: Mapping[str, Any] = field(default_factory=dict)
     params_file: Path | None = None
     extra_args: tuple[str, ...] = ()
+    # Added to the process's niceness as it starts: batch work (a lockstep run, whose pace is its
+    # own) yields the CPU to processes that must keep up with the wall clock.
+    nice: int = 0
 
     @property
     def node_name(self) -> str:
@@ -138,6 +141,17 @@ class NodeSpec:
         return [*args, "--ros-args", "--params-file", str(params_file), *self.parameter_arguments()]
 
 
+def _add_niceness(pid: int, nice: int) -> None:
+    """`nice` added to the niceness of process `pid`, the leader of a session of its own. Where
+    the kernel groups sessions for scheduling (autogroup), a niceness counts only within the
+    group, so the group's own is raised too: it is what the other sessions compete with."""
+    with contextlib.suppress(ProcessLookupError):
+        os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+    with contextlib.suppress(OSError), open(f"/proc/{pid}/autogroup") as group:
+        niceness = int(group.read().split()[-1]) + nice
+        Path(f"/proc/{pid}/autogroup").write_text(f"{min(niceness, 19)}\n")
+
+
 class RunningNode:
     """A started executable: its process, and the last lines it printed."""
 
@@ -157,6 +171,8 @@ class RunningNode:
             bufsize=1,
             start_new_session=True,
         )
+        if spec.nice:
+            _add_niceness(self.process.pid, spec.nice)
         self._reader = threading.Thread(target=self._forward, args=(echo, log), daemon=True)
         self._reader.start()
 

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import pytest
 
@@ -57,3 +59,19 @@ def test_the_environment_keeps_discovery_on_this_machine() -> None:
     assert env["ROS_DOMAIN_ID"] == "42"
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert "ROS_STATIC_PEERS" not in env
+
+
+@pytest.mark.graph
+def test_a_node_spec_s_nice_is_added_to_the_process_s_niceness() -> None:
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    with graph.Graph() as nodes:
+        batch = nodes.start(graph.NodeSpec("fadm_control", "controller", nice=7))
+        assert os.getpriority(os.PRIO_PROCESS, batch.process.pid) == min(ours + 7, 19)
+        group = Path(f"/proc/{batch.process.pid}/autogroup")  # where the kernel groups sessions
+        if group.exists():
+            assert group.read_text().split()[-1] == str(
+                min(int(Path("/proc/self/autogroup").read_text().split()[-1]) + 7, 19)
+            )
+    with graph.Graph() as nodes:
+        plain = nodes.start(graph.NodeSpec("fadm_control", "controller"))
+        assert os.getpriority(os.PRIO_PROCESS, plain.process.pid) == ours

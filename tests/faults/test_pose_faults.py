@@ -196,6 +196,7 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     assert ok, reason
     over_at = loop.sim_time()
     loop.wait_sim_time(over_at + 1.0)
+    asked_back = loop.sim_time()  # the sim switches back no earlier
     ok, reason = loop.set_sim_parameters(pose_latency=0.2)
     assert ok, reason
     back_at = loop.sim_time()
@@ -221,16 +222,20 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     assert slow and not any(stopped(m) for m in slow), "at 200 ms the wheels never stop"
     status = loop.status("controller") or {}
     refused = int(status["rejected_poses"])
-    # Refused: every pose that came `over` s late, and at most those older than pose_timeout on
+    # Refused: at least every pose certainly stale, and at most those older than pose_timeout on
     # arrival, each once per sending: the lockstep's re-sends, counted by the sim (the probe's
-    # best-effort reader may miss some of them on a busy machine), arrive again. The frames held
-    # back at `over` come out at once when the latency drops back, some exactly pose_timeout old:
-    # the probe and the controller may round that age either way, hence the half step.
-    late = int(np.count_nonzero(latency[:, 1] > over - STEP / 2))
+    # best-effort reader may miss some of them on a busy machine), arrive again.
+    # Certainly stale, by their stamps: sent `over` s late, answered before the latency dropped
+    # back (by the probe's receipt, a starved probe would count as late frames that came in time);
+    # the margin after over_at, as the probe's clock may lag the sim's switch.
+    # The frames held back at `over` come out at once when the latency drops back, some exactly
+    # pose_timeout old: the probe and the controller may round that age either way, hence the half step.
+    stamps = {stamp(m) for _, m in received(loop.poses)}
+    due = sum(1 for t in stamps if over_at + 0.1 <= t <= asked_back - over)
     stale = np.unique(latency[latency[:, 1] > CONTROLLER.pose_timeout - STEP / 2, 0]).size
     resent = int((loop.status("sim") or {}).get("lockstep_resends", 0))
-    assert late > 0.5 * SIM.pose_rate_hz, "half a second of frames at least"
-    assert late <= refused <= stale + resent, f"{stale} stale frames, {resent} re-sent"
+    assert due >= 0.5 * SIM.pose_rate_hz, f"half a second of frames at least, {due} stamped {over} s late"
+    assert due <= refused <= stale + resent, f"{due} certainly stale, {stale} stale frames, {resent} re-sent"
     assert "older than pose_timeout" in status["last_rejected_pose"]
     # The wheels are at rest once the first stale pose is answered, and stay so until poses are fresh.
     rest_by = over_at + (over - 0.2) + MAX_WHEEL_RATE / ACCEL + STEP + FRAME
