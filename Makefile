@@ -22,13 +22,16 @@ all: build
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
 
-# Bytecode written as modules are first imported, once for every process after: where
-# PYTHONDONTWRITEBYTECODE is set (it is on the machines here), every process that imports a module
-# compiles it again (numpy, rclpy, the messages; pytest's rewritten test modules in every worker),
-# and the tests start hundreds of node processes.
+# Byte-compiled ahead, on every core (pip compiles one file at a time): where
+# PYTHONDONTWRITEBYTECODE is set (it is on the machines here), a module is otherwise compiled in
+# every process that imports it, again, and the tests start hundreds of node processes. Unset for
+# the recipes, so that pytest also keeps the test modules it rewrites, instead of every worker
+# rewriting every one.
+COMPILE := $(BIN)/python -m compileall -q -j 0
 unexport PYTHONDONTWRITEBYTECODE
 $(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
 	$(BIN)/pip install --quiet --disable-pip-version-check --no-compile -r requirements.in -c constraints.txt
+	$(COMPILE) $(VENV)/lib/python*/site-packages
 	touch $@
 
 # --symlink-install: Python sources are linked, so editing them needs no rebuild; only the
@@ -70,6 +73,7 @@ $(VENV)/.ros2-tools: $(VENV)/.deps
 	else echo "no $(ROS2_TOOLS): tests/ros2cli use a system ros2, or skip (fail under CI=true)"; fi
 
 unit: build $(VENV)/.ros2-tools
+	$(COMPILE) $(SOURCES)
 	$(RUN) python -m pytest -q -n $(WORKERS) --dist loadscope --no-loadscope-reorder --durations=40
 
 bench-smoke: build
