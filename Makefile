@@ -22,16 +22,13 @@ all: build
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
 
-# Byte-compiled ahead, on every core (pip compiles one file at a time): where
-# PYTHONDONTWRITEBYTECODE is set (it is on the machines here), a module is otherwise compiled in
-# every process that imports it, again, and the tests start hundreds of node processes. Unset for
-# the recipes, so that pytest also keeps the test modules it rewrites, instead of every worker
-# rewriting every one.
-COMPILE := $(BIN)/python -m compileall -q -j 0
+# Bytecode written as modules are first imported, and kept for every process after: where
+# PYTHONDONTWRITEBYTECODE is set (it is on the machines here), every process compiles each module
+# it imports again (numpy, rclpy, the messages, pytest's rewritten test modules in every worker),
+# and the tests start hundreds of node processes.
 unexport PYTHONDONTWRITEBYTECODE
 $(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
 	$(BIN)/pip install --quiet --disable-pip-version-check --no-compile -r requirements.in -c constraints.txt
-	$(COMPILE) $(VENV)/lib/python*/site-packages
 	touch $@
 
 # --symlink-install: Python sources are linked, so editing them needs no rebuild; only the
@@ -62,10 +59,10 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Three on two cores: the tests wait on wall time much of theirs. Runs in lockstep are niced
+# Four on two cores: the tests wait on wall time much of theirs. Runs in lockstep are niced
 # (fadm_control.experiment), so that beside them and a busy machine the hardware-in-the-loop
 # drivers keep within their boards' watchdogs (docs/performance.md).
-WORKERS ?= 3
+WORKERS ?= 4
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps
@@ -73,7 +70,6 @@ $(VENV)/.ros2-tools: $(VENV)/.deps
 	else echo "no $(ROS2_TOOLS): tests/ros2cli use a system ros2, or skip (fail under CI=true)"; fi
 
 unit: build $(VENV)/.ros2-tools
-	$(COMPILE) $(SOURCES)
 	$(RUN) python -m pytest -q -n $(WORKERS) --dist loadscope --no-loadscope-reorder --durations=40
 
 bench-smoke: build
@@ -88,7 +84,8 @@ test: $(VENV)/.deps
 	@mkdir -p $(WS)/log
 	@nice -n 10 $(MAKE) --no-print-directory -j 2 --output-sync=target lint typecheck > $(CHECKS_LOG) 2>&1 & \
 	checks=$$!; \
-	$(MAKE) --no-print-directory -j 2 build $(VENV)/.ros2-tools; built=$$?; smoked=1; tests=1; \
+	$(MAKE) --no-print-directory $(VENV)/.ros2-tools & tools=$$!; \
+	$(MAKE) --no-print-directory build; built=$$?; wait $$tools || built=1; smoked=1; tests=1; \
 	if [ $$built -eq 0 ]; then \
 		nice -n 10 $(MAKE) --no-print-directory bench-smoke > $(SMOKE_LOG) 2>&1 & smoke=$$!; \
 		$(MAKE) --no-print-directory unit; tests=$$?; \
