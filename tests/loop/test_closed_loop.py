@@ -24,31 +24,34 @@ def assert_within(result: Result, xy: float, yaw: float) -> None:
     )
 
 
-@pytest.mark.parametrize("law", ["object_centred", "paper"])
-def test_paper_experiment_with_camera_noise(law: str) -> None:
-    result = run_experiment(PAPER_START, PAPER_GOAL, law, duration=30.0, until_settled=1.0)
-    assert_within(result, 0.002, 0.01)
-    assert result.settling_time is not None
+# Classes: each one a scope of its own for the workers (loadscope), so that the module's runs,
+# the longest of the suite together, are spread over them.
+class TestPaperExperiment:
+    @pytest.mark.parametrize("law", ["object_centred", "paper"])
+    def test_paper_experiment_with_camera_noise(self, law: str) -> None:
+        result = run_experiment(PAPER_START, PAPER_GOAL, law, duration=30.0, until_settled=1.0)
+        assert_within(result, 0.002, 0.01)
+        assert result.settling_time is not None
+
+    @pytest.mark.parametrize("law", ["object_centred", "paper"])
+    def test_paper_experiment_without_noise(self, law: str) -> None:
+        result = run_experiment(PAPER_START, PAPER_GOAL, law, duration=30.0, sim_overrides=NO_NOISE)
+        assert_within(result, 1e-4, 1e-3)
 
 
-@pytest.mark.parametrize("law", ["object_centred", "paper"])
-def test_paper_experiment_without_noise(law: str) -> None:
-    result = run_experiment(PAPER_START, PAPER_GOAL, law, duration=30.0, sim_overrides=NO_NOISE)
-    assert_within(result, 1e-4, 1e-3)
-
-
-@pytest.mark.parametrize(
-    ("start", "goal"),
-    [
-        ((-0.3, 0.2, -1.0), (0.1, -0.1, 0.5)),
-        ((0.2, 0.3, 3.0), (-0.2, -0.2, -2.8)),  # the short way round crosses +-pi
-        ((0.0, 0.0, 0.0), (0.25, 0.0, 1.5)),
-    ],
-)
-@pytest.mark.parametrize("law", ["object_centred", "paper"])
-def test_other_start_goal_pairs(start, goal, law: str) -> None:
-    result = run_experiment(start, goal, law, duration=30.0, sim_overrides=NO_NOISE)
-    assert_within(result, 1e-4, 1e-3)
+class TestOtherStartGoalPairs:
+    @pytest.mark.parametrize(
+        ("start", "goal"),
+        [
+            ((-0.3, 0.2, -1.0), (0.1, -0.1, 0.5)),
+            ((0.2, 0.3, 3.0), (-0.2, -0.2, -2.8)),  # the short way round crosses +-pi
+            ((0.0, 0.0, 0.0), (0.25, 0.0, 1.5)),
+        ],
+    )
+    @pytest.mark.parametrize("law", ["object_centred", "paper"])
+    def test_other_start_goal_pairs(self, start, goal, law: str) -> None:
+        result = run_experiment(start, goal, law, duration=30.0, sim_overrides=NO_NOISE)
+        assert_within(result, 1e-4, 1e-3)
 
 
 def test_teleport_disturbance_is_rejected() -> None:
