@@ -59,10 +59,11 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Four on two cores: the tests wait on wall time much of theirs. Runs in lockstep are niced
-# (fadm_control.experiment), so that beside them and a busy machine the hardware-in-the-loop
-# drivers keep within their boards' watchdogs (docs/performance.md).
-WORKERS ?= 4
+# Three on two cores: the tests wait on wall time much of theirs. Runs in lockstep are niced
+# (fadm_control.experiment), so that beside them the hardware-in-the-loop drivers keep within
+# their boards' watchdogs. Four were faster on an idle machine and failed beside a CPU burner
+# (docs/performance.md).
+WORKERS ?= 3
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps

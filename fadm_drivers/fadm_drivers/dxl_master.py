@@ -278,18 +278,28 @@ class DxlMaster:
         up = [i for i in self.ids if self.stats[i].link_up]
         if not up:
             return set()
-        reader = GroupSyncRead(self.port, self.handler, PRESENT_ADDRESS, PRESENT_BYTES)
-        for servo_id in up:
+        parts = self._fast_sync_read(up, PRESENT_ADDRESS, PRESENT_BYTES)
+        if parts is None:
+            return self._read_one_by_one(up)
+        self._absorb(up, parts[:, 0], parts[:, 2 : 2 + PRESENT_BYTES])
+        return set(up)
+
+    def _fast_sync_read(self, ids: list[int], address: int, size: int) -> NDArray[np.uint8] | None:
+        """One Fast Sync Read of `size` bytes at `address` from `ids`: per servo (rows, in `ids`'
+        order) its error, id, the data and the CRC; None unless every one answered. The reply is
+        parsed here: the SDK's own parser indexes past the end of a reply short of a servo (one
+        that did not answer in time) and raises IndexError."""
+        reader = GroupSyncRead(self.port, self.handler, address, size)
+        for servo_id in ids:
             reader.addParam(servo_id)
-        chunk = PRESENT_BYTES + 4  # error, id, data, CRC
-        if reader.fastSyncReadTxPacket() == COMM_SUCCESS:
-            raw, result, _ = self.handler.fastSyncReadRx(self.port, BROADCAST_ID, chunk * len(up))
-            if result == COMM_SUCCESS and len(raw) == chunk * len(up):
-                parts = np.frombuffer(bytes(raw), dtype=np.uint8).reshape(len(up), chunk)
-                if list(parts[:, 1]) == up:
-                    self._absorb(up, parts[:, 0], parts[:, 2 : 2 + PRESENT_BYTES])
-                    return set(up)
-        return self._read_one_by_one(up)
+        chunk = size + 4  # error, id, data, CRC
+        if reader.fastSyncReadTxPacket() != COMM_SUCCESS:
+            return None
+        raw, result, _ = self.handler.fastSyncReadRx(self.port, BROADCAST_ID, chunk * len(ids))
+        if result != COMM_SUCCESS or len(raw) != chunk * len(ids):
+            return None
+        parts = np.frombuffer(bytes(raw), dtype=np.uint8).reshape(len(ids), chunk)
+        return parts if list(parts[:, 1]) == ids else None
 
     def _read_one_by_one(self, up: list[int]) -> set[int]:
         """After a fast read that did not come whole: each servo read on its own, so that a silent
@@ -373,11 +383,11 @@ class DxlMaster:
             if self.stats[servo_id].link_up:
                 self._arm_watchdogs([servo_id])
         up = [i for i in self.ids if self.stats[i].link_up]
-        reader = GroupSyncRead(self.port, self.handler, WATCHDOG_ADDRESS, 1)
-        for servo_id in up:
-            reader.addParam(servo_id)
-        if up and reader.fastSyncRead() == COMM_SUCCESS:
-            tripped = [i for i in up if reader.getData(i, WATCHDOG_ADDRESS, 1) == WATCHDOG_TRIPPED]
+        parts = self._fast_sync_read(up, WATCHDOG_ADDRESS, 1) if up else None
+        if parts is not None:
+            tripped = [
+                i for i, value in zip(up, parts[:, 2].tolist(), strict=True) if value == WATCHDOG_TRIPPED
+            ]
             for servo_id in tripped:
                 self.stats[servo_id].watchdog_trips += 1
                 self._write(servo_id, "bus_watchdog", 0)

@@ -11,12 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from dynamixel_sdk import GroupSyncRead
 
 from dxl.servo_process import ServoProcess
 from fadm_core.config import node_defaults
 from fadm_drivers.bus_master import BoardVersionError
 from fadm_drivers.dxl_config import DxlDriverConfig
-from fadm_drivers.dxl_master import DxlCycle, DxlMaster
+from fadm_drivers.dxl_master import PROBE_INTERVAL_S, WATCHDOG_ADDRESS, DxlCycle, DxlMaster
 from fadm_drivers.dxl_servo import MODELS, HardwareError
 
 CELLS = 3
@@ -138,6 +139,26 @@ def test_a_silent_servo_goes_down_and_the_others_go_on(rig: tuple[DxlMaster, Ser
         master, 0.5, 3.0, lambda r: master.stats[4].link_up and wheels_at(3.0)(r)
     )  # probed again
     assert master.stats[4].link_up and report.wheel_rate[1] == pytest.approx(3.0, abs=0.05)
+
+
+def test_a_fast_read_short_of_a_silent_servo_is_no_answer_not_a_crash(
+    rig: tuple[DxlMaster, ServoProcess],
+) -> None:
+    """A servo silent in the middle of a Fast Sync Read ends the reply there, a valid packet short
+    of the servos after it. The SDK's own parser of it (GroupSyncRead.fastSyncRead) indexes past
+    its end; the probe of the watchdogs, due in the first cycle after, reads it with the master's."""
+    master, servos = rig
+    master.identify()
+    servos.call("silent", [master.ids[1]])
+    reader = GroupSyncRead(master.port, master.handler, WATCHDOG_ADDRESS, 1)
+    for servo_id in master.ids:
+        reader.addParam(servo_id)
+    with pytest.raises(IndexError):
+        reader.fastSyncRead()
+    time.sleep(PROBE_INTERVAL_S)  # the probe due, the silent servo's link still up
+    report = master.cycle()
+    assert master.ids[1] not in report.answered and master.ids[0] in report.answered
+    servos.call("silent", [])
 
 
 def test_identify_asks_again_a_servo_that_misses_its_first_pings(rig: tuple[DxlMaster, ServoProcess]) -> None:
