@@ -59,11 +59,10 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Three on two cores: the tests wait on wall time much of theirs. Runs in lockstep are niced
-# (fadm_control.experiment), so that beside them the hardware-in-the-loop drivers keep within
-# their boards' watchdogs. Four were faster on an idle machine and failed beside a CPU burner
-# (docs/performance.md).
-WORKERS ?= 3
+# Two on two cores. Three and four are faster on an idle machine but failed hardware-in-the-loop
+# tests beside a CPU burner (docs/performance.md): `make test WORKERS=3` where nothing else runs.
+# Runs in lockstep are niced all the same (fadm_control.experiment): they yield to wall-clock work.
+WORKERS ?= 2
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps
