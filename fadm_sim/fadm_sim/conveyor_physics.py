@@ -26,34 +26,40 @@ from fadm_sim.dissipation import checked_object_twist
 from fadm_sim.physics import _wrapped, integrate_twist
 
 
-def _separation(a: NDArray, b: NDArray) -> float:
-    """Largest separation of convex polygons `a`, `b` ((k, 2), counter-clockwise) along a's edge normals."""
-    edges = np.roll(a, -1, axis=0) - a
-    normals = np.column_stack([edges[:, 1], -edges[:, 0]])
-    normals /= np.hypot(normals[:, 0], normals[:, 1])[:, None]
-    return float(np.max((b @ normals.T).min(axis=0) - np.einsum("ij,ij->i", a, normals)))
+def _separations(a: NDArray, b: NDArray) -> NDArray[np.float64]:
+    """(p,): largest separation of convex polygons `a`[i], `b`[i] ((p, k, 2), counter-clockwise)
+    along a's edge normals."""
+    edges = np.roll(a, -1, axis=1) - a
+    normals = np.stack([edges[..., 1], -edges[..., 0]], axis=-1)
+    normals /= np.hypot(normals[..., 0], normals[..., 1])[..., None]
+    projected = np.einsum("pvj,pkj->pvk", b, normals).min(axis=1)  # (p, k): b's least along each normal
+    return np.max(projected - np.einsum("pkj,pkj->pk", a, normals), axis=1)
 
 
-def _point_segment_distance(points: NDArray, polygon: NDArray) -> float:
-    """Least distance (m) from any of `points` (p, 2) to any edge of `polygon` (k, 2)."""
-    start = polygon
-    edge = np.roll(polygon, -1, axis=0) - polygon
-    offset = points[:, None, :] - start[None, :, :]
-    along = np.clip(np.einsum("pkj,kj->pk", offset, edge) / np.einsum("kj,kj->k", edge, edge), 0.0, 1.0)
-    nearest = start[None, :, :] + along[:, :, None] * edge[None, :, :]
-    return float(np.min(np.hypot(*(points[:, None, :] - nearest).transpose(2, 0, 1))))
+def _point_segment_distances(points: NDArray, polygons: NDArray) -> NDArray[np.float64]:
+    """(p,): least distance (m) from any of `points`[i] ((p, v, 2)) to any edge of `polygons`[i]
+    ((p, k, 2))."""
+    edge = np.roll(polygons, -1, axis=1) - polygons
+    offset = points[:, :, None, :] - polygons[:, None, :, :]  # (p, v, k, 2)
+    along = np.einsum("pvkj,pkj->pvk", offset, edge) / np.einsum("pkj,pkj->pk", edge, edge)[:, None, :]
+    away = offset - np.clip(along, 0.0, 1.0)[..., None] * edge[:, None, :, :]
+    return np.hypot(away[..., 0], away[..., 1]).min(axis=(1, 2))
 
 
-def footprint_gap(a: NDArray, b: NDArray) -> float:
-    """Gap (m) between convex polygons `a` and `b` ((k, 2), counter-clockwise, `table`).
+def footprint_gaps(a: NDArray, b: NDArray) -> NDArray[np.float64]:
+    """(p,): the gap (m) between convex polygons `a`[i] and `b`[i] ((p, k, 2), counter-clockwise, `table`).
 
     Positive: the Euclidean distance between them. Zero or negative: they touch or overlap (the
     negative value is the separating-axis overlap, a lower bound on the penetration depth).
     """
-    separation = max(_separation(a, b), _separation(b, a))
-    if separation <= 0.0:
-        return separation
-    return min(_point_segment_distance(a, b), _point_segment_distance(b, a))
+    separation = np.maximum(_separations(a, b), _separations(b, a))
+    distance = np.minimum(_point_segment_distances(a, b), _point_segment_distances(b, a))
+    return np.where(separation <= 0.0, separation, distance)
+
+
+def footprint_gap(a: NDArray, b: NDArray) -> float:
+    """`footprint_gaps` of one pair of polygons ((k, 2) each)."""
+    return float(footprint_gaps(a[None], b[None])[0])
 
 
 @dataclass
@@ -212,12 +218,12 @@ class ConveyorPhysics:
         centres = np.array([self.bodies[i].pose[:2] for i in idents])
         distance = np.hypot(*(centres[:, None, :] - centres[None, :, :]).transpose(2, 0, 1))
         first, second = np.nonzero(np.triu(distance < 2.0 * self.reach + self.watch_gap, k=1))
-        pairs: list[tuple[int, int]] = []
-        least = math.inf
-        corners = {i: posed(self.vertices, self.bodies[i].pose) for i in idents}
-        for a, b in zip(first.tolist(), second.tolist(), strict=True):
-            gap = footprint_gap(corners[idents[a]], corners[idents[b]])
-            least = min(least, gap)
-            if gap <= 0.0:
-                pairs.append((idents[a], idents[b]))
-        return pairs, least
+        if not first.size:
+            return [], math.inf
+        corners = np.stack([posed(self.vertices, self.bodies[i].pose) for i in idents])
+        gaps = footprint_gaps(corners[first], corners[second])
+        pairs = [
+            (idents[a], idents[b])
+            for a, b in zip(first[gaps <= 0.0].tolist(), second[gaps <= 0.0].tolist(), strict=True)
+        ]
+        return pairs, float(gaps.min())
