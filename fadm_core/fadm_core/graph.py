@@ -147,9 +147,12 @@ def _add_niceness(pid: int, nice: int) -> None:
     group, so the group's own is raised too: it is what the other sessions compete with."""
     with contextlib.suppress(ProcessLookupError):
         os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
-    with contextlib.suppress(OSError), open(f"/proc/{pid}/autogroup") as group:
-        niceness = int(group.read().split()[-1]) + nice
-        Path(f"/proc/{pid}/autogroup").write_text(f"{min(niceness, 19)}\n")
+    group = Path(f"/proc/{pid}/autogroup")
+    with contextlib.suppress(OSError):
+        # "/autogroup-<id> nice <n>"; empty when the session is in no group of its own
+        fields = group.read_text().split()
+        if len(fields) == 3 and fields[1] == "nice":
+            group.write_text(f"{min(int(fields[2]) + nice, 19)}\n")
 
 
 class RunningNode:

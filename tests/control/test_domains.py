@@ -67,11 +67,11 @@ def test_a_node_spec_s_nice_is_added_to_the_process_s_niceness() -> None:
     with graph.Graph() as nodes:
         batch = nodes.start(graph.NodeSpec("fadm_control", "controller", nice=7))
         assert os.getpriority(os.PRIO_PROCESS, batch.process.pid) == min(ours + 7, 19)
-        group = Path(f"/proc/{batch.process.pid}/autogroup")  # where the kernel groups sessions
-        if group.exists():
-            assert group.read_text().split()[-1] == str(
-                min(int(Path("/proc/self/autogroup").read_text().split()[-1]) + 7, 19)
-            )
+        # Where the kernel groups sessions, the node's session starts a group of its own at nice 0
+        # (pytest's session may be in none: its file is then empty).
+        group = Path(f"/proc/{batch.process.pid}/autogroup")
+        if group.exists() and os.access(group, os.W_OK):
+            assert group.read_text().split()[1:] == ["nice", "7"]
     with graph.Graph() as nodes:
         plain = nodes.start(graph.NodeSpec("fadm_control", "controller"))
         assert os.getpriority(os.PRIO_PROCESS, plain.process.pid) == ours
