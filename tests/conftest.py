@@ -13,6 +13,12 @@ from harness import RosGraph, ros_graph
 # SIGTERM (a CI job cancelled, `timeout`) ends a test run as Ctrl-C does: the tests' `finally`
 # blocks and fixtures still end every process they started, instead of leaving graphs running.
 signal.signal(signal.SIGTERM, signal.default_int_handler)
+# A run started in the background (`make test &`, some CI runners) has SIGINT ignored, and every
+# node it starts would inherit that: a node then ignores the SIGINT that ends it until its own
+# handler is in place, and a stop that comes before waits for the SIGKILL. The nodes meet SIGINT
+# as a terminal gives it.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 # The folders whose modules run longest, mostly waiting on wall time (hardware in the loop,
 # graphs paced at real time), go to the workers first (with `--no-loadscope-reorder`, xdist

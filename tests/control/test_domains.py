@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -75,3 +76,5 @@ def test_a_node_spec_s_nice_is_added_to_the_process_s_niceness() -> None:
     with graph.Graph() as nodes:
         plain = nodes.start(graph.NodeSpec("fadm_control", "controller"))
         assert os.getpriority(os.PRIO_PROCESS, plain.process.pid) == ours
+    # Stopped while still starting, by the SIGINT (tests/conftest.py), not the SIGKILL after it.
+    assert -signal.SIGKILL not in (batch.process.returncode, plain.process.returncode)
