@@ -59,10 +59,11 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Two on two cores. Three and four are faster on an idle machine but failed hardware-in-the-loop
-# tests beside a CPU burner (docs/performance.md): `make test WORKERS=3` where nothing else runs.
-# Runs in lockstep are niced all the same (fadm_control.experiment): they yield to wall-clock work.
-WORKERS ?= 2
+# Three on two cores, of which two take the tests that keep pace with the wall clock and the third
+# only the others (tests/pacing.py): three or four of the paced ones at once failed
+# hardware-in-the-loop tests beside a CPU burner (docs/performance.md). Runs in lockstep are
+# niced (fadm_control.experiment): they yield to wall-clock work.
+WORKERS ?= 3
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps

@@ -5,9 +5,11 @@ from __future__ import annotations
 import signal
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+import pacing
 from harness import RosGraph, ros_graph
 
 # SIGTERM (a CI job cancelled, `timeout`) ends a test run as Ctrl-C does: the tests' `finally`
@@ -33,6 +35,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         return LONGEST_FIRST.index(folder) if folder in LONGEST_FIRST else len(LONGEST_FIRST)
 
     items.sort(key=rank)
+    pacing.check_unpaced(items)
+
+
+def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
+    """The workers beyond the first two take only the scopes that keep no pace with the wall
+    clock (tests/pacing.py)."""
+    if config.getoption("dist") == "loadscope":
+        return pacing.PacedScopeScheduling(config, log)
+    return None
 
 
 @pytest.fixture

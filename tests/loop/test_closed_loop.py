@@ -11,7 +11,7 @@ import pytest
 
 from fadm_control.experiment import PAPER_GOAL, PAPER_START, Result, run_experiment
 
-pytestmark = pytest.mark.graph
+pytestmark = [pytest.mark.graph, pytest.mark.unpaced]
 
 NO_NOISE = {"pose_noise_xy": 0.0, "pose_noise_yaw": 0.0}
 

@@ -31,7 +31,7 @@ from fadm_core.se2 import wrap_angle
 
 from harness import RosGraph
 
-pytestmark = pytest.mark.graph
+pytestmark = [pytest.mark.graph, pytest.mark.unpaced]
 
 ROOT = Path(__file__).resolve().parents[2]
 CAMERA_PATH = [NodeSpec("fadm_drivers", "marker_pose"), NodeSpec("fadm_control", "pose_filter")]
