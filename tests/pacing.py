@@ -8,8 +8,8 @@ workers beyond them only unpaced scopes: the extra workers use the CPU the paced
 while they wait, and the paced tests never run more than `PACED_WORKERS` at a time, as they
 would with `-n PACED_WORKERS`.
 
-A scope is paced unless its module is in `UNPACED`; `check_unpaced` holds that list to the
-markers: a test there that starts a graph (`graph`) must be marked `unpaced`.
+A scope is paced unless `UNPACED` names it; `check_unpaced` holds that list to the markers: a
+test there that starts a graph (`graph`) must be marked `unpaced`.
 """
 
 from __future__ import annotations
@@ -21,15 +21,18 @@ import pytest
 from xdist.scheduler import LoadScopeScheduling
 
 PACED_WORKERS = 2
-# Modules without a test that keeps pace with the wall clock (tests/ relative).
+# The scopes without a test that keeps pace with the wall clock, by folder ("sim/"), module (all its
+# scopes) or a module's functions outside its classes ("x.py::"), relative to tests/.
 UNPACED = (
     "control/test_config.py",
     "control/test_controller.py",
+    "control/test_domains.py",
     "control/test_experiment_poses.py",
     "control/test_given_parameters.py",
     "control/test_graph_count.py",
     "control/test_law.py",
     "control/test_messages.py",
+    "control/test_node_runtime.py",
     "control/test_pose_filter.py",
     "control/test_schema.py",
     "control/test_se2.py",
@@ -46,26 +49,40 @@ UNPACED = (
     "dxl/test_dxl_profiles.py",
     "dxl/test_dxl_protocol.py",
     "dxl/test_dxl_sdk.py",
+    "faults/test_bad_config.py::",
     "loop/test_closed_loop.py",
     "loop/test_vision_loop.py",
     "sim/",
     "vision/",
     "test_layout.py",
+    "test_pacing.py",
 )
 
 
-def is_paced(nodeid: str) -> bool:
-    """Whether the test or scope `nodeid` ("tests/…/test_x.py::…") may keep pace with the wall clock."""
-    path = nodeid.split("::", 1)[0].removeprefix("tests/")
-    return not path.startswith(UNPACED)
+def scope_of(nodeid: str) -> str:
+    """The scope of a test, as loadscope groups them: its module, or its class."""
+    return nodeid.rsplit("::", 1)[0]
+
+
+def _names(entry: str, scope: str) -> bool:
+    if entry.endswith("/"):
+        return scope.startswith(entry)
+    if entry.endswith("::"):
+        return scope == entry.removesuffix("::")
+    return scope.split("::", 1)[0] == entry
+
+
+def is_paced(scope: str) -> bool:
+    """Whether the tests of `scope` ("tests/…/test_x.py", or "…::Class") may keep pace with the wall clock."""
+    return not any(_names(entry, scope.removeprefix("tests/")) for entry in UNPACED)
 
 
 def check_unpaced(items: Sequence[pytest.Item]) -> None:
-    """A test that starts a graph in a module listed as unpaced must be marked so."""
+    """A test that starts a graph in a scope listed as unpaced must be marked so."""
     wrong = [
         item.nodeid
         for item in items
-        if not is_paced(item.nodeid)
+        if not is_paced(scope_of(item.nodeid))
         and item.get_closest_marker("graph")
         and not item.get_closest_marker("unpaced")
     ]

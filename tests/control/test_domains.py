@@ -63,6 +63,7 @@ def test_the_environment_keeps_discovery_on_this_machine() -> None:
 
 
 @pytest.mark.graph
+@pytest.mark.unpaced
 def test_a_node_spec_s_nice_is_added_to_the_process_s_niceness() -> None:
     ours = os.getpriority(os.PRIO_PROCESS, 0)
     with graph.Graph() as nodes:

@@ -216,6 +216,7 @@ def bad_file_runs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str
         release_domain(int(env["ROS_DOMAIN_ID"]))
 
 
+@pytest.mark.unpaced
 @pytest.mark.parametrize("case", BAD_FILES, ids=case_id)
 def test_a_bad_parameters_file_ends_the_node_with_status_2_naming_the_mistake(
     case: BadFile, bad_file_runs: dict[str, Future]
