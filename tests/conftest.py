@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 from collections.abc import Iterator
 from pathlib import Path
@@ -21,6 +22,8 @@ signal.signal(signal.SIGTERM, signal.default_int_handler)
 # as a terminal gives it.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+if pacing.takes_only_unpaced(os.environ.get("PYTEST_XDIST_WORKER", "gw0")):
+    os.nice(pacing.UNPACED_NICE)
 
 # The folders whose modules run longest, mostly waiting on wall time (hardware in the loop,
 # graphs paced at real time), go to the workers first (with `--no-loadscope-reorder`, xdist
@@ -38,6 +41,7 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     pacing.check_unpaced(items)
 
 
+@pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist: not there under `-p no:xdist`
 def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
     """The workers beyond the first two take only the scopes that keep no pace with the wall
     clock (tests/pacing.py)."""

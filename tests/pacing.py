@@ -6,7 +6,8 @@ loadscope hands a whole scope (a module, or a class) to whichever worker asks ne
 first `PACED_WORKERS` workers take any scope, the paced first (the collection order), and the
 workers beyond them only unpaced scopes: the extra workers use the CPU the paced tests leave idle
 while they wait, and the paced tests never run more than `PACED_WORKERS` at a time, as they
-would with `-n PACED_WORKERS`.
+would with `-n PACED_WORKERS`. The extra workers are niced, and with them the nodes they start:
+whatever else they run yields the CPU to the paced tests.
 
 A scope is paced unless `UNPACED` names it; `check_unpaced` holds that list to the markers: a
 test there that starts a graph (`graph`) must be marked `unpaced`.
@@ -21,6 +22,7 @@ import pytest
 from xdist.scheduler import LoadScopeScheduling
 
 PACED_WORKERS = 2
+UNPACED_NICE = 10  # niceness of the workers beyond them, and so of the nodes they start
 # The scopes without a test that keeps pace with the wall clock, by folder ("sim/"), module (all its
 # scopes) or a module's functions outside its classes ("x.py::"), relative to tests/.
 UNPACED = (
@@ -57,6 +59,11 @@ UNPACED = (
     "test_layout.py",
     "test_pacing.py",
 )
+
+
+def takes_only_unpaced(worker: str) -> bool:
+    """Whether xdist worker `worker` ("gw3") is one of those beyond the first `PACED_WORKERS`."""
+    return int(worker.removeprefix("gw")) >= PACED_WORKERS
 
 
 def scope_of(nodeid: str) -> str:
@@ -98,7 +105,7 @@ class PacedScopeScheduling(LoadScopeScheduling):
     one with none left to take ends once its own are done."""
 
     def _assign_work_unit(self, node: Any) -> None:
-        if int(node.gateway.id.removeprefix("gw")) >= PACED_WORKERS:
+        if takes_only_unpaced(node.gateway.id):
             scope = next((s for s in self.workqueue if not is_paced(s)), None)
             if scope is None:
                 node.shutdown()

@@ -141,18 +141,21 @@ class NodeSpec:
         return [*args, "--ros-args", "--params-file", str(params_file), *self.parameter_arguments()]
 
 
-def _add_niceness(pid: int, nice: int) -> None:
-    """`nice` added to the niceness of process `pid`, the leader of a session of its own. Where
-    the kernel groups sessions for scheduling (autogroup), a niceness counts only within the
-    group, so the group's own is raised too: it is what the other sessions compete with."""
-    with contextlib.suppress(ProcessLookupError):
-        os.setpriority(os.PRIO_PROCESS, pid, os.getpriority(os.PRIO_PROCESS, 0) + nice)
+def _set_niceness(pid: int, nice: int) -> None:
+    """Process `pid`, the leader of a session of its own, made `nice` nicer than this process.
+    Where the kernel groups sessions for scheduling (autogroup), a niceness counts only within
+    the group, and a new session's group starts at 0: the group is given this process's niceness
+    plus `nice` too, since the group is what the other sessions compete with."""
+    ours = os.getpriority(os.PRIO_PROCESS, 0)
+    if nice:
+        with contextlib.suppress(ProcessLookupError):
+            os.setpriority(os.PRIO_PROCESS, pid, ours + nice)
     group = Path(f"/proc/{pid}/autogroup")
     with contextlib.suppress(OSError):
         # "/autogroup-<id> nice <n>"; empty when the session is in no group of its own
         fields = group.read_text().split()
         if len(fields) == 3 and fields[1] == "nice":
-            group.write_text(f"{min(int(fields[2]) + nice, 19)}\n")
+            group.write_text(f"{min(int(fields[2]) + ours + nice, 19)}\n")
 
 
 class RunningNode:
@@ -174,8 +177,8 @@ class RunningNode:
             bufsize=1,
             start_new_session=True,
         )
-        if spec.nice:
-            _add_niceness(self.process.pid, spec.nice)
+        if spec.nice or os.getpriority(os.PRIO_PROCESS, 0):
+            _set_niceness(self.process.pid, spec.nice)
         self._reader = threading.Thread(target=self._forward, args=(echo, log), daemon=True)
         self._reader.start()
 

@@ -64,18 +64,22 @@ def test_the_environment_keeps_discovery_on_this_machine() -> None:
 
 @pytest.mark.graph
 @pytest.mark.unpaced
-def test_a_node_spec_s_nice_is_added_to_the_process_s_niceness() -> None:
+def test_a_node_is_as_nice_as_its_starter_plus_its_spec_s_nice() -> None:
     ours = os.getpriority(os.PRIO_PROCESS, 0)
+
+    def group_nice(pid: int) -> int | None:
+        """The niceness of the scheduling group of the node's session, where there is one."""
+        group = Path(f"/proc/{pid}/autogroup")
+        fields = group.read_text().split() if group.exists() and os.access(group, os.W_OK) else []
+        return int(fields[2]) if len(fields) == 3 else None
+
     with graph.Graph() as nodes:
         batch = nodes.start(graph.NodeSpec("fadm_control", "controller", nice=7))
         assert os.getpriority(os.PRIO_PROCESS, batch.process.pid) == min(ours + 7, 19)
-        # Where the kernel groups sessions, the node's session starts a group of its own at nice 0
-        # (pytest's session may be in none: its file is then empty).
-        group = Path(f"/proc/{batch.process.pid}/autogroup")
-        if group.exists() and os.access(group, os.W_OK):
-            assert group.read_text().split()[1:] == ["nice", "7"]
+        assert group_nice(batch.process.pid) in (None, min(ours + 7, 19))
     with graph.Graph() as nodes:
         plain = nodes.start(graph.NodeSpec("fadm_control", "controller"))
         assert os.getpriority(os.PRIO_PROCESS, plain.process.pid) == ours
+        assert group_nice(plain.process.pid) in (None, ours)
     # Stopped while still starting, by the SIGINT (tests/conftest.py), not the SIGKILL after it.
     assert -signal.SIGKILL not in (batch.process.returncode, plain.process.returncode)
