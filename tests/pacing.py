@@ -3,8 +3,8 @@
 A paced test (hardware in the loop, a graph paced to real time, a timeout to be met) fails when
 the machine cannot keep its pace; an unpaced one only takes longer. With `-n N`, xdist's
 loadscope hands a whole scope (a module, or a class) to whichever worker asks next. Here the
-first `PACED_WORKERS` workers take any scope, the paced first (the collection order), and the
-workers beyond them only unpaced scopes: the extra workers use the CPU the paced tests leave idle
+first `PACED_WORKERS` workers take the paced scopes first, then any, and the workers beyond them
+only unpaced scopes: the extra workers use the CPU the paced tests leave idle
 while they wait, and the paced tests never run more than `PACED_WORKERS` at a time, as they
 would with `-n PACED_WORKERS`. The extra workers are niced, and with them the nodes they start:
 whatever else they run yields the CPU to the paced tests.
@@ -101,14 +101,16 @@ def check_unpaced(items: Sequence[pytest.Item]) -> None:
 
 
 class PacedScopeScheduling(LoadScopeScheduling):
-    """loadscope, where the workers beyond the first `PACED_WORKERS` take only unpaced scopes;
-    one with none left to take ends once its own are done."""
+    """loadscope, where the first `PACED_WORKERS` workers take the paced scopes before the others
+    and the workers beyond them only unpaced scopes; one with none left to take ends once its
+    own are done."""
 
     def _assign_work_unit(self, node: Any) -> None:
-        if takes_only_unpaced(node.gateway.id):
-            scope = next((s for s in self.workqueue if not is_paced(s)), None)
-            if scope is None:
-                node.shutdown()
-                return
+        only_unpaced = takes_only_unpaced(node.gateway.id)
+        scope = next((s for s in self.workqueue if is_paced(s) != only_unpaced), None)
+        if scope is None and only_unpaced:
+            node.shutdown()
+            return
+        if scope is not None:
             self.workqueue.move_to_end(scope, last=False)
         super()._assign_work_unit(node)
