@@ -109,7 +109,8 @@ class PacedScopeScheduling(LoadScopeScheduling):
         only_unpaced = takes_only_unpaced(node.gateway.id)
         scope = next((s for s in self.workqueue if is_paced(s) != only_unpaced), None)
         if scope is None and only_unpaced:
-            node.shutdown()
+            if not node.shutting_down:
+                node.shutdown()
             return
         if scope is not None:
             self.workqueue.move_to_end(scope, last=False)
