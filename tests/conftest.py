@@ -43,9 +43,15 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 
 @pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist: not there under `-p no:xdist`
 def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
-    """The workers beyond the first two take only the scopes that keep no pace with the wall
-    clock (tests/pacing.py)."""
-    if config.getoption("dist") == "loadscope":
+    """With more workers than `pacing.PACED_WORKERS`, those beyond take only the scopes that keep
+    no pace with the wall clock (tests/pacing.py); else xdist's own loadscope, in the collection's
+    order."""
+    workers = config.getoption("numprocesses")
+    if (
+        config.getoption("dist") == "loadscope"
+        and isinstance(workers, int)
+        and workers > pacing.PACED_WORKERS
+    ):
         return pacing.PacedScopeScheduling(config, log)
     return None
 
