@@ -147,6 +147,8 @@ def _set_niceness(pid: int, nice: int) -> None:
     the group, and a new session's group starts at 0: the group is given this process's niceness
     plus `nice` too, since the group is what the other sessions compete with."""
     ours = os.getpriority(os.PRIO_PROCESS, 0)
+    if not ours + nice:
+        return  # the node's process and group are as nice as they start
     if nice:
         with contextlib.suppress(ProcessLookupError):
             os.setpriority(os.PRIO_PROCESS, pid, ours + nice)
@@ -177,8 +179,7 @@ class RunningNode:
             bufsize=1,
             start_new_session=True,
         )
-        if spec.nice or os.getpriority(os.PRIO_PROCESS, 0):
-            _set_niceness(self.process.pid, spec.nice)
+        _set_niceness(self.process.pid, spec.nice)
         self._reader = threading.Thread(target=self._forward, args=(echo, log), daemon=True)
         self._reader.start()
 

@@ -222,8 +222,9 @@ class ConveyorPhysics:
             return [], math.inf
         corners = np.stack([posed(self.vertices, self.bodies[i].pose) for i in idents])
         gaps = footprint_gaps(corners[first], corners[second])
+        touching = gaps <= 0.0
         pairs = [
             (idents[a], idents[b])
-            for a, b in zip(first[gaps <= 0.0].tolist(), second[gaps <= 0.0].tolist(), strict=True)
+            for a, b in zip(first[touching].tolist(), second[touching].tolist(), strict=True)
         ]
         return pairs, float(gaps.min())
