@@ -27,8 +27,13 @@ $(BIN)/activate:
 # it imports again (numpy, rclpy, the messages, pytest's rewritten test modules in every worker),
 # and the tests start hundreds of node processes.
 unexport PYTHONDONTWRITEBYTECODE
+# uv (from PyPI) installs the pins several times faster than pip; it does not read pip's
+# configuration, so where it cannot install them, pip does.
+PIP_QUIET := --quiet --disable-pip-version-check
 $(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
-	$(BIN)/pip install --quiet --disable-pip-version-check --no-compile -r requirements.in -c constraints.txt
+	$(BIN)/pip install $(PIP_QUIET) --no-compile uv -c constraints.txt
+	$(BIN)/uv pip install --quiet --python $(BIN)/python -r requirements.in -c constraints.txt \
+		|| $(BIN)/pip install $(PIP_QUIET) --no-compile -r requirements.in -c constraints.txt
 	touch $@
 
 # --symlink-install: Python sources are linked, so editing them needs no rebuild; only the
