@@ -22,8 +22,8 @@ signal.signal(signal.SIGTERM, signal.default_int_handler)
 # as a terminal gives it.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
-if pacing.takes_only_unpaced(os.environ.get("PYTEST_XDIST_WORKER", "gw0")):
-    os.nice(pacing.UNPACED_NICE)
+if "PYTEST_XDIST_WORKER" in os.environ:
+    pacing.lead_own_session(os.environ["PYTEST_XDIST_WORKER"])
 
 # The folders whose modules run longest, mostly waiting on wall time (hardware in the loop,
 # graphs paced at real time), go to the workers first (with `--no-loadscope-reorder`, xdist

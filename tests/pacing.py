@@ -9,13 +9,22 @@ while they wait, and the paced tests never run more than `PACED_WORKERS` at a ti
 would with `-n PACED_WORKERS`. The extra workers are niced, and with them the nodes they start:
 whatever else they run yields the CPU to the paced tests.
 
+Every worker leads a session of its own, as every node does (`fadm_core.graph`). Where the kernel
+groups sessions for scheduling (autogroup), a worker, and the emulated boards in it, then get the
+CPU as a node does, instead of sharing one group with whatever else the shell that ran `make test`
+runs there. A worker still ends its tests when the main pytest process goes: execnet interrupts
+them once it loses the connection.
+
 A scope is paced unless `UNPACED` names it; `check_unpaced` holds that list to the markers: a
 test there that starts a graph (`graph`) must be marked `unpaced`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -64,6 +73,17 @@ UNPACED = (
 def takes_only_unpaced(worker: str) -> bool:
     """Whether xdist worker `worker` ("gw3") is one of those beyond the first `PACED_WORKERS`."""
     return int(worker.removeprefix("gw")) >= PACED_WORKERS
+
+
+def lead_own_session(worker: str) -> None:
+    """Make xdist worker `worker` the leader of a new session, niced by `UNPACED_NICE` if it takes
+    only unpaced scopes. The session's scheduling group, which starts at 0, is given the worker's
+    niceness (as `fadm_core.graph` does for a node)."""
+    os.setsid()
+    nice = os.nice(UNPACED_NICE if takes_only_unpaced(worker) else 0)
+    if nice:
+        with contextlib.suppress(OSError):  # no autogroup: the process's niceness is the one that counts
+            Path("/proc/self/autogroup").write_text(f"{min(nice, 19)}\n")
 
 
 def scope_of(nodeid: str) -> str:

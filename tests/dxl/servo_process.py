@@ -8,6 +8,7 @@ under the emulator's lock.
 from __future__ import annotations
 
 import multiprocessing
+import os
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -46,6 +47,7 @@ def _execute(bus: DxlBus, command: tuple[Any, ...]) -> Any:
 def _serve(
     link: str, cells: CellServos, limits: ActuatorLimits, model: ServoModel, control: Connection
 ) -> None:
+    os.setsid()  # a scheduling group of its own, as the servos have CPUs of their own
     bus = DxlBus(cells, limits, model)
     with PtyBoardEmulator(link, bus, period_s=0.001, cobs_frames=False) as emulator:
         control.send("ready")
