@@ -146,16 +146,22 @@ def test_the_port_vanishing_and_coming_back_is_survived(rosgraph: RosGraph, tmp_
         lambda: (rig.status("serial_driver") or {}).get("message") == "port lost: reopening it",
         "the driver reporting the port lost",
     )
+    # States from before the loss, stamped up to then, do not count as boards back.
+    lost = time.time()
     rig.drive_until(
         0.0,
         2.0,
-        lambda: bool(rig.reported(since=time.time() - 0.1).all()) and rig.wheels_at(2.0),
+        lambda: bool(rig.reported(since=max(lost, time.time() - 0.1)).all()) and rig.wheels_at(2.0),
         "every board back and driven again",
     )
     # No states while the port was away: the driver's longest silence since the disconnect was
     # asked for (its answer may come late on a busy machine) lasts the outage.
     stamps = [asked] + [stamp_to_seconds(m.header.stamp) for m in stamped_after(rig.states, asked)]
-    assert max(b - a for a, b in itertools.pairwise(stamps)) >= outage - 0.1, "states while the port was away"
+    gaps = [b - a for a, b in itertools.pairwise(stamps)]
+    assert max(gaps) >= outage - 0.1, (
+        f"states while the port was away: {len(stamps) - 1} stamped after the disconnect was asked, "
+        f"at {[round(s - asked, 3) for s in stamps[1:6]]} ... {[round(s - asked, 3) for s in stamps[-5:]]} s"
+    )
     # Meanwhile the boards were on their own: their watchdogs stopped them.
     rig.wait_status(
         "serial_driver: board 1", lambda s: int(s["watchdog_trips"]) >= 1, "the watchdog trip seen"
