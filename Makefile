@@ -64,12 +64,12 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Two on two cores. A third takes only the tests that keep no pace with the wall clock (lockstep
-# runs, unit tests: tests/pacing.py), niced; the first two take the paced ones, which failed beside
-# a CPU burner when three or four ran at once. `make test WORKERS=3` is about a minute faster on an
-# idle machine, and failed 3 tests of 850 in one of two runs beside a burner (docs/performance.md).
+# Three on two cores: the first two take the tests that keep pace with the wall clock (hardware in
+# the loop, graphs paced to real time), which failed beside a CPU burner when three or four ran at
+# once; the third only the others (lockstep runs, unit tests: tests/pacing.py), niced, in the CPU
+# the paced tests leave idle while they wait. `WORKERS=2`: two that take any.
 # Runs in lockstep are niced (fadm_control.experiment): they yield to wall-clock work.
-WORKERS ?= 2
+WORKERS ?= 3
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps
