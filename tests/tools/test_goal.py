@@ -12,6 +12,7 @@ import pytest
 import yaml
 from geometry_msgs.msg import PoseStamped
 
+from fadm_control.tools.goals import ACCEPT_TIMEOUT
 from fadm_core.config import ControllerConfig, node_defaults
 from fadm_core.law import pose_error
 from fadm_core.messages import pose_from_msg
@@ -63,11 +64,15 @@ def test_goal_in_degrees_and_without_wait(sim_graph: Fadm) -> None:
     assert "reached" not in result.stdout
 
 
-def test_goal_in_another_frame_is_rejected_exit_4(sim_graph: Fadm) -> None:
+def test_goal_in_another_frame_is_rejected_exit_4_with_the_controller_s_reason(sim_graph: Fadm) -> None:
+    begin = time.monotonic()
     result = sim_graph.run("goal", "0.0", "0.0", "0.0", "--frame", "map", "--wait")
+    took = time.monotonic() - begin
     assert result.returncode == 4, result.stdout + result.stderr
-    assert "rejected: controller/goal did not show it" in result.stderr
+    assert "rejected by the controller: frame 'map' is not 'table'" in result.stderr
     assert "accepted" not in result.stdout
+    # Told by the controller's diagnostics, not by waiting out the acceptance.
+    assert took < ACCEPT_TIMEOUT, f"{took:.1f} s"
 
 
 def test_goal_not_reached_in_time_exits_1(sim_graph: Fadm) -> None:
@@ -108,6 +113,7 @@ def test_tour_stops_at_a_goal_off_the_table(sim_graph: Fadm, tmp_path: Path) -> 
     result = sim_graph.run("tour", str(tour))
     assert result.returncode == 4, result.stdout + result.stderr
     assert "goal near" in result.stdout and "far" in result.stderr
+    assert "rejected by the controller: goal (5, 0) m is outside the table" in result.stderr
 
 
 @pytest.mark.parametrize(

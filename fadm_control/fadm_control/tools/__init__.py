@@ -12,6 +12,8 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+
 from fadm_core.probe import Probe
 
 EXIT_OK = 0
@@ -19,6 +21,9 @@ EXIT_FAILED = 1  # timed out, or a node died
 EXIT_USAGE = 2  # bad arguments, a missing or invalid file, an unknown parameter
 EXIT_NO_GRAPH = 3  # no controller running, nothing heard
 EXIT_REJECTED = 4  # the controller refused the goal
+
+# Best effort: it matches any publisher of /diagnostics.
+DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class ToolError(Exception):

@@ -4,16 +4,18 @@ A goal is published on `goal_pose` reliable, as RViz's "2D Goal Pose" tool sends
 transient local (which every subscriber matches) so that a recorder that joins late still gets
 it; it is stamped with the wall clock so that it can be told from an earlier equal one. It
 counts as accepted when the controller's latched `controller/goal` shows it (same pose, same
-stamp); a goal that does not show there within ACCEPT_TIMEOUT s was rejected (the controller
-logs why). With --wait, the goal counts as reached when `controller/goal_reached` is true and
-either turned true after the goal was accepted or stayed true over CONFIRM_UPDATES
-tracking-error updates since (the controller publishes goal_reached only when it changes, so
-an old `true` needs confirming).
+stamp), and as rejected when the controller's count of rejected goals in `/diagnostics` rises
+meanwhile (with the reason it gives there), or when it does not show within ACCEPT_TIMEOUT s.
+With --wait, the goal counts as reached when `controller/goal_reached` is true and either
+turned true after the goal was accepted or stayed true over CONFIRM_UPDATES tracking-error
+updates since (the controller publishes goal_reached only when it changes, so an old `true`
+needs confirming).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
 import time
@@ -22,11 +24,12 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
-from fadm_control.tools import EXIT_FAILED, EXIT_NO_GRAPH, EXIT_REJECTED, ToolError, probe
+from fadm_control.tools import DIAGNOSTICS_QOS, EXIT_FAILED, EXIT_NO_GRAPH, EXIT_REJECTED, ToolError, probe
 from fadm_core.messages import FRAME, pose_from_msg, pose_to_msg, seconds_to_stamp
 from fadm_core.node_runtime import LATCHED_QOS, STREAM_SUBSCRIBE_QOS
 from fadm_core.probe import Inbox, Probe
@@ -39,6 +42,7 @@ DEFAULT_TIMEOUT = 60.0  # s to reach a goal
 PROGRESS_PERIOD = 1.0  # s between progress lines when the output is not a terminal
 LIVE_PERIOD = 0.1  # s between updates of the progress line on a terminal
 POLL = 0.02  # s
+CONTROLLER_STATUS = "controller"  # the controller's DiagnosticStatus in /diagnostics
 GOAL_PUBLISH_QOS = QoSProfile(
     depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
 )
@@ -94,6 +98,31 @@ class GoalSender:
         )
         self.reached = node.subscribe(Bool, "controller/goal_reached", LATCHED_QOS)
         self.errors = node.subscribe(Vector3Stamped, "controller/tracking_error", STREAM_SUBSCRIBE_QOS)
+        # The controller's count of rejected goals and the last one's reason, as its /diagnostics
+        # give them (at once on every rejection, else once a second), with their receipt times.
+        self.rejections: list[tuple[float, int, str]] = []
+        node.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, DIAGNOSTICS_QOS)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == CONTROLLER_STATUS:
+                values = {v.key: v.value for v in status.values}
+                with contextlib.suppress(KeyError, ValueError):
+                    count = int(values["rejected_goals"])
+                    self.rejections.append((time.monotonic(), count, values["last_rejected_goal"]))
+
+    def rejected_since(self, sent: float) -> str | None:
+        """The controller's reason, if it rejected a goal after the first send at `sent`
+        (time.monotonic()): its count rose over what it was before, or, with nothing heard before,
+        between two reports heard since (each resend of a rejected goal is rejected again)."""
+        heard = list(self.rejections)  # appended to by the probe's thread
+        before = [count for at, count, _ in heard if at < sent]
+        since = [(count, reason) for at, count, reason in heard if at >= sent]
+        if not since:
+            return None
+        baseline = before[-1] if before else since[0][0]
+        count, reason = since[-1]
+        return reason if count > baseline else None
 
     def controller_present(self) -> bool:
         graph = self.node.node
@@ -120,7 +149,8 @@ class GoalSender:
         """Publish `goal`; wait until the controller shows it; the wall time it was accepted at."""
         msg = pose_to_msg((goal.x, goal.y, goal.yaw), seconds_to_stamp(time.time()))
         msg.header.frame_id = goal.frame
-        deadline = time.monotonic() + ACCEPT_TIMEOUT
+        sent = time.monotonic()
+        deadline = sent + ACCEPT_TIMEOUT
         resend = 0.0
         while time.monotonic() < deadline:
             if time.monotonic() >= resend:
@@ -132,6 +162,9 @@ class GoalSender:
                 x, y, yaw = pose_from_msg(shown)
                 print(f"{goal.describe()}: accepted as ({x:.4f}, {y:.4f}, {yaw:.4f})", flush=True)
                 return time.monotonic()
+            reason = self.rejected_since(sent)
+            if reason is not None:
+                raise ToolError(f"{goal.describe()} rejected by the controller: {reason}", EXIT_REJECTED)
             time.sleep(POLL)
         raise ToolError(
             f"{goal.describe()} rejected: controller/goal did not show it within {ACCEPT_TIMEOUT:g} s "

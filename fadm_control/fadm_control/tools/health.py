@@ -19,9 +19,8 @@ import time
 from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from fadm_control.tools import EXIT_FAILED, EXIT_NO_GRAPH, EXIT_OK, ToolError, probe
+from fadm_control.tools import DIAGNOSTICS_QOS, EXIT_FAILED, EXIT_NO_GRAPH, EXIT_OK, ToolError, probe
 
 STALE_AFTER = 5.0  # s, as diagnostic_aggregator's default
 COLLECT = 1.5  # s
@@ -33,8 +32,6 @@ LEVELS = {
     DiagnosticStatus.ERROR: "ERROR",
     DiagnosticStatus.STALE: "STALE",
 }
-# Best effort: it matches any publisher; diagnostics come once a second.
-DIAGNOSTICS_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 @dataclass(frozen=True)
