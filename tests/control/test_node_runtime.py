@@ -10,6 +10,9 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
+
+import pytest
 
 from fadm_core.node_runtime import SHUTDOWN_GRACE
 
@@ -120,7 +123,14 @@ def end_held(where: str, drives: bool = True) -> subprocess.CompletedProcess[str
         assert process.stdout is not None
         assert process.stdout.readline() == "ready\n"
         process.send_signal(signal.SIGINT)
-        stdout, stderr = process.communicate(timeout=60)
+        try:
+            stdout, stderr = process.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGUSR1)  # its threads' stacks, from faulthandler
+            time.sleep(1.0)
+            process.kill()
+            stdout, stderr = process.communicate()
+            pytest.fail(f"still running 60 s after its SIGINT; its output:\n{stdout}\n{stderr}")
     finally:
         process.kill()
         process.wait()
