@@ -292,7 +292,9 @@ class Traffic:
     def update(self, now: float, poses: Mapping[int, Pose | None]) -> dict[int, Pose]:
         """The goal of every routed object that has a pose, for its pose estimate in `poses`
         (None: lost, its slots stay held). `now` in s orders the requests."""
-        goals: dict[int, Pose] = {}
+        # Each object's goal before the grants, with the front and route it was taken from: it
+        # stands unless a grant moved the front or a new route replaced the route.
+        before: dict[int, tuple[int, list[Slot], Pose, Pose]] = {}
         for ident, tracked in self.objects.items():
             if not tracked.routed:
                 continue
@@ -300,23 +302,27 @@ class Traffic:
             tracked.lost = pose is None
             if pose is not None:
                 self._advance(tracked, pose)
-                self._watch(tracked, pose, now)
+                goal = self._goal(tracked, pose)
+                self._watch(tracked, pose, goal, now)
+                before[ident] = (tracked.front, tracked.route, pose, goal)
                 tracked.turned = (
                     abs(math.remainder(pose[2] - tracked.final[2], 2.0 * math.pi)) > self.max_yaw_error
                 )
         self._grant(now)
-        for ident, tracked in self.objects.items():
-            pose = poses.get(ident)
-            if tracked.routed and pose is not None:
-                goals[ident] = self._goal(tracked, pose)
+        goals: dict[int, Pose] = {}
+        for ident, (front, route, pose, goal) in before.items():
+            tracked = self.objects[ident]
+            goals[ident] = (
+                goal if tracked.front == front and tracked.route is route else self._goal(tracked, pose)
+            )
         return goals
 
     def _advance(self, tracked: Tracked, pose: Pose) -> None:
         """Mark the slots of the straight run ahead that `pose` has reached; release those behind."""
         route, grid = tracked.route, self.grid
         while tracked.reached < tracked.front:
-            here, ahead = grid.centre(route[tracked.reached]), grid.centre(route[tracked.reached + 1])
-            ux, uy = np.sign(ahead[0] - here[0]), np.sign(ahead[1] - here[1])
+            ahead = grid.centre(route[tracked.reached + 1])
+            ux, uy = _step(route[tracked.reached], route[tracked.reached + 1])
             if (pose[0] - ahead[0]) * ux + (pose[1] - ahead[1]) * uy < -self.tracking:
                 break
             tracked.reached += 1
@@ -327,9 +333,8 @@ class Traffic:
             del self.holder[route[tracked.rear]]
             tracked.rear += 1
 
-    def _watch(self, tracked: Tracked, pose: Pose, now: float) -> None:
-        """Mark `tracked` stuck when it has come no closer to its goal for `stuck_after` s."""
-        goal = self._goal(tracked, pose)
+    def _watch(self, tracked: Tracked, pose: Pose, goal: Pose, now: float) -> None:
+        """Mark `tracked` stuck when it has come no closer to its `goal` for `stuck_after` s."""
         distance = math.hypot(pose[0] - goal[0], pose[1] - goal[1])
         since, closest, before = tracked.progress
         if (
