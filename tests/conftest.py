@@ -25,10 +25,10 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 if "PYTEST_XDIST_WORKER" in os.environ:
     pacing.lead_own_session(os.environ["PYTEST_XDIST_WORKER"])
 
-# The folders whose modules run longest, mostly waiting on wall time (hardware in the loop,
-# graphs paced at real time), go to the workers first (with `--no-loadscope-reorder`, xdist
-# hands out modules in this order): one of them started last would run alone at the end.
-LONGEST_FIRST = ("hil", "ros2cli", "loop", "faults", "tools", "conveyor")
+# The folders by the length of their longest modules, longest first (with `--no-loadscope-reorder`,
+# xdist hands out modules in this order, tests/pacing.py the paced and the unpaced ones each in
+# it): a long module started last would run alone at the end.
+LONGEST_FIRST = ("hil", "ros2cli", "loop", "faults", "tools", "conveyor", "dxl", "sim", "control", "drivers")
 TESTS = Path(__file__).parent
 
 
