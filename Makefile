@@ -64,12 +64,13 @@ typecheck: $(VENV)/.deps
 
 # Workers: the graph tests lease a ROS domain each, so they run side by side; loadscope keeps a
 # module's (or class's) tests on one worker, where its module- and class-scoped graphs start once.
-# Three on two cores: the first two take the tests that keep pace with the wall clock (hardware in
-# the loop, graphs paced to real time), which failed beside a CPU burner when three or four ran at
-# once; the third only the others (lockstep runs, unit tests: tests/pacing.py), niced, in the CPU
-# the paced tests leave idle while they wait. `WORKERS=2`: two that take any.
+# Two on two cores. With `WORKERS=3` the first two take the tests that keep pace with the wall
+# clock (hardware in the loop, graphs paced to real time), which failed beside a CPU burner when
+# three or four ran at once, and the third only the others (lockstep runs, unit tests:
+# tests/pacing.py), niced, in the CPU the paced tests leave idle while they wait: about 6 minutes
+# instead of 7 on an idle machine, but timing tests failed in 2 of 6 such runs (docs/performance.md).
 # Runs in lockstep are niced (fadm_control.experiment): they yield to wall-clock work.
-WORKERS ?= 3
+WORKERS ?= 2
 # The real ros2 command line (ros2cli, launch) that tests/ros2cli run, where the shared installer is.
 ROS2_TOOLS := ../shared/ros2-tools/install
 $(VENV)/.ros2-tools: $(VENV)/.deps

@@ -192,6 +192,7 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     slow_at = loop.sim_time()
     loop.wait_sim_time(slow_at + 2.0)
     over = CONTROLLER.pose_timeout + 0.05
+    at_200_ms = loop.status("controller") or {}  # for the failure message below
     ok, reason = loop.set_sim_parameters(pose_latency=over, real_time_factor=1.0)
     assert ok, reason
     over_at = loop.sim_time()
@@ -219,7 +220,12 @@ def test_pose_latency_jump_to_200_ms_still_converges(rosgraph: RosGraph) -> None
     # later than the commands would put stops of the next phase in this one. A pose of up to
     # `over` s before over_at may come at the later latency.
     slow = [m for m in loop.commands.snapshot() if slow_at < stamp(m) < over_at - over]
-    assert slow and not any(stopped(m) for m in slow), "at 200 ms the wheels never stop"
+    stops = [round(stamp(m) - slow_at, 3) for m in slow if stopped(m)]
+    assert slow and not stops, (
+        f"at 200 ms the wheels never stop: stops answering poses stamped {stops} s after the switch; "
+        f"the controller then: {at_200_ms.get('rejected_poses')} poses refused, the last as "
+        f"{at_200_ms.get('last_rejected_pose')!r}, {at_200_ms.get('clock_jumps_back')} clock jumps back"
+    )
     status = loop.status("controller") or {}
     refused = int(status["rejected_poses"])
     # Refused: at least every pose certainly stale, and at most those older than pose_timeout on
