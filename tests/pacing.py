@@ -21,14 +21,14 @@ test there that starts a graph (`graph`) must be marked `unpaced`.
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import pytest
 from xdist.scheduler import LoadScopeScheduling
+
+from fadm_core.graph import set_niceness
 
 PACED_WORKERS = 2
 UNPACED_NICE = 10  # niceness of the workers beyond them, and so of the nodes they start
@@ -77,13 +77,9 @@ def takes_only_unpaced(worker: str) -> bool:
 
 def lead_own_session(worker: str) -> None:
     """Make xdist worker `worker` the leader of a new session, niced by `UNPACED_NICE` if it takes
-    only unpaced scopes. The session's scheduling group, which starts at 0, is given the worker's
-    niceness (as `fadm_core.graph` does for a node)."""
+    only unpaced scopes, its session's scheduling group too, as a node's (`fadm_core.graph`)."""
     os.setsid()
-    nice = os.nice(UNPACED_NICE if takes_only_unpaced(worker) else 0)
-    if nice:
-        with contextlib.suppress(OSError):  # no autogroup: the process's niceness is the one that counts
-            Path("/proc/self/autogroup").write_text(f"{min(nice, 19)}\n")
+    set_niceness(os.getpid(), UNPACED_NICE if takes_only_unpaced(worker) else 0)
 
 
 def scope_of(nodeid: str) -> str:

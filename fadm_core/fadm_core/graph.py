@@ -141,7 +141,7 @@ class NodeSpec:
         return [*args, "--ros-args", "--params-file", str(params_file), *self.parameter_arguments()]
 
 
-def _set_niceness(pid: int, nice: int) -> None:
+def set_niceness(pid: int, nice: int) -> None:
     """Process `pid`, the leader of a session of its own, made `nice` nicer than this process.
     Where the kernel groups sessions for scheduling (autogroup), a niceness counts only within
     the group, and a new session's group starts at 0: the group is given this process's niceness
@@ -179,7 +179,7 @@ class RunningNode:
             bufsize=1,
             start_new_session=True,
         )
-        _set_niceness(self.process.pid, spec.nice)
+        set_niceness(self.process.pid, spec.nice)
         self._reader = threading.Thread(target=self._forward, args=(echo, log), daemon=True)
         self._reader.start()
 
