@@ -362,12 +362,12 @@ def test_a_driver_killed_alone_leaves_its_bus_process_to_stop_the_wheels(
     driver.wait(timeout=10)
     assert gone(child), "the bus process exited"
     assert np.all(boards_here.wheels() == 0.0)
-    # Exited once it had sent the stop: the wheels then ramp down on the boards. What stops them
-    # is that command (checked next, with the trips), not the exit, so the exit is given a
-    # second: beside a CPU burner it came just past JITTER; a bus process
-    # that stayed on would still fail here.
-    assert exited <= 1.0, f"the bus process exited {exited:.3f} s after the driver"
     assert stopped <= stop_time(BoardsHere.RATE) + JITTER, f"stopped after {stopped:.3f} s"
+    # Exited once it had sent the stop: the wheels then ramp down on the boards. What stops them
+    # is that command (checked above, and with the trips below), not the exit, so the exit (the
+    # port closed, the interpreter's shutdown) is given two seconds: on a machine with more
+    # runnable processes than cores it came past one. A bus process that stayed on fails here.
+    assert exited <= 2.0, f"the bus process exited {exited:.3f} s after the driver"
     assert trips == dict.fromkeys(BOARDS, 0), "stopped by command, not by the watchdogs"
 
 
