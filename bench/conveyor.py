@@ -3,12 +3,12 @@
 For each table (cells at 0.15 m, the conveyor's parcels of 0.39 m), objects are put on random
 slots (at most the table's count below), each bound for the east edge, and one control cycle
 (`fadm_control.conveyor_control`) is timed over `--cycles` cycles, median and p99 in ms:
-- traffic: destinations to goals (`fadm_control.traffic`);
-- plan: goals to per-object motions (`MultiObjectController.plan`): all the controller computes
-  when the cells are commanded per object (`objects/motions`);
+- controller: the whole control cycle when the cells are commanded per object (`objects/motions`):
+  the poses in, traffic (destinations to goals), each object's law (`MultiObjectController.plan`),
+  the placed objects; of that, traffic alone (`fadm_control.traffic`);
 - map: the motions to every cell's setpoints (`fadm_core.object_cells`), what one driver of
   the whole table (or the sim) computes; with several drivers, each maps only its own cells.
-The centralised controller (per-cell setpoints) does plan + map. Also timed: physics, one step
+The centralised controller (per-cell setpoints) does controller + map. Also timed: physics, one step
 of the table (`fadm_sim.conveyor_table`: the drives, then every object's power-dissipation
 solve) under the mapped setpoints, and the sim's real-time factor from map and physics: 10 ms
 of sim time over the time a step takes.
@@ -71,7 +71,7 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
     table = ConveyorTable(setup, np.zeros(setup.layout.count, dtype=bool))
     for ident in idents:
         table.physics.spawn(ident, poses[ident])
-    traffic_ms, plan_ms, map_ms, physics_ms, sim_ms = [], [], [], [], []
+    traffic_ms, controller_ms, map_ms, physics_ms, sim_ms = [], [], [], [], []
     motion_bytes = 0
     for k in range(cycles):
         true = np.array([table.physics.bodies[i].pose for i in idents])
@@ -86,18 +86,18 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
         physics_ms.append(1e3 * (end - mapped_at))
         sim_ms.append(1e3 * (end - begin))
         traffic_ms.append(cycle.traffic_ms)
-        plan_ms.append(cycle.controller_ms)
+        controller_ms.append(cycle.cycle_ms)
         motions = motions_to_msg(
             seconds_to_stamp(k * 0.01), cycle.ids, cycle.poses, cycle.twists, cycle.moving
         )
         motion_bytes = len(serialize_message(motions))
     cell_bytes = JointStateWire(setup.layout.joint_names).size - 8 * setup.layout.count  # no effort
-    central = [p + m for p, m in zip(plan_ms, map_ms, strict=True)]
+    central = [c + m for c, m in zip(controller_ms, map_ms, strict=True)]
     return {
         "cells": setup.layout.count,
         "objects": objects,
         **_stats("traffic", traffic_ms),
-        **_stats("plan", plan_ms),
+        **_stats("controller", controller_ms),
         **_stats("map", map_ms),
         **_stats("centralised", central),
         **_stats("physics", physics_ms),
@@ -119,8 +119,8 @@ def main() -> int:
         "cells",
         "objects",
         "traffic_ms_p99",
-        "plan_ms_median",
-        "plan_ms_p99",
+        "controller_ms_median",
+        "controller_ms_p99",
         "map_ms_p99",
         "centralised_ms_p99",
         "physics_ms_median",
@@ -133,7 +133,7 @@ def main() -> int:
         print(" ".join(f"{row[c]!s:>14}" for c in columns))
     target = next((r for r in rows if r["cells"] == 4096), None)
     if target is not None:
-        for name in ("plan", "centralised"):
+        for name in ("controller", "centralised"):
             p99 = target[f"{name}_ms_p99"]
             verdict = "met" if p99 <= 1.0 else "NOT met"
             print(f"target <= 1 ms per cycle at 200 objects and 4,096 cells, {name}: p99 {p99} ms, {verdict}")

@@ -215,7 +215,7 @@ class Conveyor:
         cycle = self.control.cycle(now, estimates, self.table.actuators.steer_angle)
         assert cycle.decision is not None
         result.traffic_ms.append(cycle.traffic_ms)
-        result.controller_ms.append(cycle.controller_ms)
+        result.controller_ms.append(cycle.cycle_ms)
         result.controller_conflicts += cycle.decision.conflicts
         for ident in cycle.placed:
             self._take_off(now, ident)

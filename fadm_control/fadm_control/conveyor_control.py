@@ -105,8 +105,8 @@ class ControlCycle:
     decision: MultiDecision | None  # every cell's setpoints, when mapped
     placed: list[int]  # settled at their out-feed goal for `dwell` cycles: to be taken off
     goals: dict[int, Pose]  # the goal each routed object with a pose is driven to now
-    traffic_ms: float
-    controller_ms: float
+    traffic_ms: float  # the time traffic took (ms) ...
+    cycle_ms: float  # ... within the whole cycle's (ms): the controller's time per cycle
 
 
 @dataclass
@@ -227,6 +227,7 @@ class ConveyorControl:
     ) -> ControlCycle:
         """One control cycle at `now` (s) for the pose estimates `poses` (by id) seen now; a known
         object without one for `pose_timeout` s is lost. `map_cells`: also every cell's setpoints."""
+        begin = time.perf_counter()
         s = self.setup
         for ident, pose in poses.items():
             known = self.known.get(ident)
@@ -239,14 +240,31 @@ class ConveyorControl:
             ident: known.estimate if now - known.seen <= s.pose_timeout + 1e-9 else None
             for ident, known in self.known.items()
         }
-        begin = time.perf_counter()
+        before_traffic = time.perf_counter()
         goals = self.traffic.update(now, current)
-        middle = time.perf_counter()
-        ids = [i for i, pose in current.items() if pose is not None]
-        estimates = np.array([current[i] for i in ids], dtype=float).reshape(-1, 3)
-        targets = np.array([goals.get(i, current[i]) for i in ids], dtype=float).reshape(-1, 3)
-        moving = np.array([i in goals for i in ids], dtype=bool)
-        waypoints = np.array([not self.traffic.arrived(i) for i in ids], dtype=bool)
+        after_traffic = time.perf_counter()
+        ids: list[int] = []
+        seen: list[Pose] = []
+        driven_to: list[Pose] = []
+        driven: list[bool] = []
+        corners: list[bool] = []
+        placed: list[int] = []
+        for ident, estimate in current.items():
+            if estimate is None:
+                continue
+            goal = goals.get(ident)
+            arrived = self.traffic.arrived(ident)
+            ids.append(ident)
+            seen.append(estimate)
+            driven_to.append(estimate if goal is None else goal)
+            driven.append(goal is not None)
+            corners.append(not arrived)
+            if self._settled(ident, arrived):
+                placed.append(ident)
+        estimates = np.array(seen, dtype=float).reshape(-1, 3)
+        targets = np.array(driven_to, dtype=float).reshape(-1, 3)
+        moving = np.array(driven, dtype=bool)
+        waypoints = np.array(corners, dtype=bool)
         decision = None
         if map_cells:
             decision = self.controller.update(estimates, targets, moving, measured_steer, ids, waypoints)
@@ -254,7 +272,6 @@ class ConveyorControl:
         else:
             twists, _ = self.controller.plan(estimates, targets, moving, ids, waypoints)
         end = time.perf_counter()
-        placed = [i for i in ids if self._settled(i)]
         return ControlCycle(
             ids,
             estimates,
@@ -263,14 +280,15 @@ class ConveyorControl:
             decision,
             placed,
             goals,
-            1e3 * (middle - begin),
-            1e3 * (end - middle),
+            1e3 * (after_traffic - before_traffic),
+            1e3 * (end - begin),
         )
 
-    def _settled(self, ident: int) -> bool:
-        """Whether `ident`'s estimate has been at its out-feed goal for `dwell` cycles."""
+    def _settled(self, ident: int, arrived: bool) -> bool:
+        """Whether `ident`'s estimate has been at its out-feed goal for `dwell` cycles (it has
+        `arrived` at the last slot of its route)."""
         s, known = self.setup, self.known[ident]
-        if not self.traffic.arrived(ident) or known.estimate is None:
+        if not arrived or known.estimate is None:
             known.settled = 0
             return False
         goal, estimate = self.destination(ident), known.estimate

@@ -115,7 +115,7 @@ class ConveyorControllerNode(Node):
         assert cycle.decision is not None
         self._commanded = cycle.decision.commands.wheel_rate
         self._conflicts += cycle.decision.conflicts
-        self._controller_ms.append(cycle.controller_ms + cycle.traffic_ms)
+        self._controller_ms.append(cycle.cycle_ms)
         self._cycles += 1
         self._motions.publish(
             motions_to_msg(msg.header.stamp, cycle.ids, cycle.poses, cycle.twists, cycle.moving)

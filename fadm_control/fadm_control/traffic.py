@@ -151,10 +151,11 @@ class Tracked:
     stuck: bool = False  # no progress for stuck_after s: it holds its slots like an object that never moves
     lost: bool = False  # no pose: it holds its slots and gets no goal
     static: set[Slot] = field(default_factory=set)  # slots held by an object that is not routed
+    goal: Pose | None = None  # the goal for the run it is on, until the run changes
+    routed: bool = field(init=False)  # it has a route: a static object never gets one
 
-    @property
-    def routed(self) -> bool:
-        return bool(self.route)
+    def __post_init__(self) -> None:
+        self.routed = bool(self.route)
 
 
 class Traffic:
@@ -164,9 +165,7 @@ class Traffic:
     object may be from its route and still count as on it (a share of the margin). `blocked`:
     slots no route crosses (dead cells). `out_feeds`: destination slots that drain.
     `release_slack` (m): a slot behind is released when the grown footprint is within this of
-    having left it (the pose estimate's noise; the gap shrinks by as much). `carrot` (m): the goal
-    along a straight run lies at most this far ahead of the object, so that the law's speed
-    saturates no more than it must and its yaw correction keeps its strength. `max_yaw_error`
+    having left it (the pose estimate's noise; the gap shrinks by as much). `max_yaw_error`
     (rad): an object turned further than this from its destination's yaw (its footprint then
     reaches out of its slots' shape) is granted no further slot until the law has turned it back.
     `stuck_after` (s): an object that has come no closer to its goal for this long (held by dead
@@ -185,7 +184,6 @@ class Traffic:
         out_feeds: Iterable[Slot] = (),
         stall_limit: float = 60.0,
         release_slack: float = 0.002,
-        carrot: float = math.inf,
         max_yaw_error: float = math.inf,
         stuck_after: float = math.inf,
     ) -> None:
@@ -198,7 +196,6 @@ class Traffic:
         self.out_feeds = set(out_feeds)
         self.stall_limit = stall_limit
         self.release_slack = release_slack
-        self.carrot = carrot
         self.max_yaw_error = max_yaw_error
         self.stuck_after = stuck_after
         self.objects: dict[int, Tracked] = {}
@@ -292,9 +289,7 @@ class Traffic:
     def update(self, now: float, poses: Mapping[int, Pose | None]) -> dict[int, Pose]:
         """The goal of every routed object that has a pose, for its pose estimate in `poses`
         (None: lost, its slots stay held). `now` in s orders the requests."""
-        # Each object's goal before the grants, with the front and route it was taken from: it
-        # stands unless a grant moved the front or a new route replaced the route.
-        before: dict[int, tuple[int, list[Slot], Pose, Pose]] = {}
+        seen: list[Tracked] = []
         for ident, tracked in self.objects.items():
             if not tracked.routed:
                 continue
@@ -302,20 +297,13 @@ class Traffic:
             tracked.lost = pose is None
             if pose is not None:
                 self._advance(tracked, pose)
-                goal = self._goal(tracked, pose)
-                self._watch(tracked, pose, goal, now)
-                before[ident] = (tracked.front, tracked.route, pose, goal)
+                self._watch(tracked, pose, self._goal(tracked), now)
                 tracked.turned = (
                     abs(math.remainder(pose[2] - tracked.final[2], 2.0 * math.pi)) > self.max_yaw_error
                 )
+                seen.append(tracked)
         self._grant(now)
-        goals: dict[int, Pose] = {}
-        for ident, (front, route, pose, goal) in before.items():
-            tracked = self.objects[ident]
-            goals[ident] = (
-                goal if tracked.front == front and tracked.route is route else self._goal(tracked, pose)
-            )
-        return goals
+        return {tracked.ident: self._goal(tracked) for tracked in seen}
 
     def _advance(self, tracked: Tracked, pose: Pose) -> None:
         """Mark the slots of the straight run ahead that `pose` has reached; release those behind."""
@@ -326,6 +314,7 @@ class Traffic:
             if (pose[0] - ahead[0]) * ux + (pose[1] - ahead[1]) * uy < -self.tracking:
                 break
             tracked.reached += 1
+            tracked.goal = None
         while tracked.rear < tracked.reached:
             cx, cy = grid.centre(route[tracked.rear])
             if max(abs(pose[0] - cx), abs(pose[1] - cy)) < grid.size - self.release_slack:
@@ -367,6 +356,7 @@ class Traffic:
             if holder is None and wanted not in self.blocked:
                 self.holder[wanted] = tracked.ident
                 tracked.front += 1
+                tracked.goal = None
                 tracked.waiting_since = None
                 self._stalled.discard(tracked.ident)
                 continue
@@ -405,25 +395,26 @@ class Traffic:
                 self.diverted += 1
         if rest:
             tracked.route = tracked.route[: tracked.front] + rest
+            tracked.goal = None
 
-    def _goal(self, tracked: Tracked, pose: Pose) -> Pose:
-        """Along the straight run of held slots from the last reached one, `carrot` ahead of `pose`
-        or the run's end; the destination at the end of the route."""
+    def _goal(self, tracked: Tracked) -> Pose:
+        """The end of the straight run of held slots from the last reached one; the destination
+        at the end of the route. Kept until the object reaches a slot, is granted one or is routed
+        anew."""
+        if tracked.goal is not None:
+            return tracked.goal
         route, last = tracked.route, len(tracked.route) - 1
         if tracked.reached == last:
-            return tracked.final
-        start = tracked.reached
-        step = _step(route[start], route[start + 1]) if start < tracked.front else (0, 0)
-        end = start
-        while end < tracked.front and _step(route[end], route[end + 1]) == step:
-            end += 1
-        x, y = self.grid.centre(route[end]) if end < last else tracked.final[:2]
-        if step != (0, 0):
-            ahead = (x - pose[0]) * step[0] + (y - pose[1]) * step[1]
-            if ahead > self.carrot:
-                # On the run's line, `carrot` ahead of the object's projection onto it.
-                x, y = x - (ahead - self.carrot) * step[0], y - (ahead - self.carrot) * step[1]
-        return x, y, tracked.final[2]
+            goal = tracked.final
+        else:
+            start = end = tracked.reached
+            step = _step(route[start], route[start + 1]) if start < tracked.front else (0, 0)
+            while end < tracked.front and _step(route[end], route[end + 1]) == step:
+                end += 1
+            x, y = self.grid.centre(route[end]) if end < last else tracked.final[:2]
+            goal = (x, y, tracked.final[2])
+        tracked.goal = goal
+        return goal
 
     # -- routes ---------------------------------------------------------------------------------
 
