@@ -49,6 +49,7 @@ class ConveyorResult:
     delivered: int = 0
     delivered_after_warmup: int = 0
     arrived: int = 0  # objects that came to an in-feed
+    waiting_at_in_feeds: int = 0  # of those, how many were still queued there at the end
     refused: int = 0  # objects traffic refused (no route)
     objects_max_simultaneous: int = 0
     collisions: int = 0
@@ -91,6 +92,7 @@ class ConveyorResult:
             "presteer": s.presteer,
             "spin_ahead": s.presteer and s.spin_ahead,
             "arrived": self.arrived,
+            "waiting_at_in_feeds": self.waiting_at_in_feeds,
             "delivered": self.delivered,
             "per_hour": round(3600.0 * self.delivered_after_warmup / counted, 1),
             "refused": self.refused,
@@ -170,6 +172,7 @@ class Conveyor:
             if frame_steps and step % frame_steps == 0:
                 result.frames.append(self._snapshot())
         result.wall_s = time.perf_counter() - begin
+        result.waiting_at_in_feeds = sum(self.queues)
         result.deadlocks = self.traffic.deadlocks
         result.diverted = self.traffic.diverted
         return result
@@ -259,6 +262,7 @@ def graph_result(setup: ConveyorSetup) -> ConveyorResult:
         delivered=figures["delivered"],
         delivered_after_warmup=figures["delivered_after_warmup"],
         arrived=figures["arrived"],
+        waiting_at_in_feeds=figures["waiting_at_in_feeds"],
         refused=figures["refused"],
         objects_max_simultaneous=figures["objects_max_simultaneous"],
         collisions=int(sim.get("collisions", -1)),

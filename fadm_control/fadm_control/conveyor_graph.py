@@ -57,6 +57,7 @@ class GraphRun:
         self.echo, self.log_path = echo, log_path
         self.figures: dict[str, Any] = {
             "arrived": 0,
+            "waiting_at_in_feeds": 0,
             "delivered": 0,
             "delivered_after_warmup": 0,
             "refused": 0,
@@ -170,6 +171,7 @@ class GraphRun:
                     continue
                 self._entered[request.id] = now
             time.sleep(FEED_PERIOD)
+        figures["waiting_at_in_feeds"] = sum(queues)
         sim = _diagnostic(diagnostics.get("conveyor_sim"), "conveyor_sim")
         controller = _diagnostic(diagnostics.get("conveyor_controller"), "conveyor_controller")
         figures["sim"], figures["controller"] = sim, controller

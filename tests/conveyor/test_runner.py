@@ -43,6 +43,11 @@ def test_a_few_objects_are_delivered_without_collision(dead: float) -> None:
     assert summary["unsupported_steps"] == 0
     assert summary["min_gap_m"] is None or summary["min_gap_m"] > setup.pitch / 2
     assert summary["placement_error_mm_p99"] <= 2.0 and summary["placement_error_deg_p99"] <= 0.5
+    # Every parcel that came is accounted for: delivered, refused, on the table or still queued.
+    accounted = (
+        summary["delivered"] + summary["refused"] + len(conveyor.parcels) + summary["waiting_at_in_feeds"]
+    )
+    assert summary["arrived"] == accounted
     if dead:
         assert summary["dead_cells"] == round(dead * 256)
 
