@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fadm_control.multi_controller import MultiDecision, MultiObjectController
-from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, slot_grid
+from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, pose_rows, slot_grid
 from fadm_core.arrays import FloatArray
 from fadm_core.config import Law
 from fadm_core.conveyor_setup import ConveyorSetup
@@ -104,9 +104,14 @@ class ControlCycle:
     moving: NDArray[np.bool_]  # (m,)
     decision: MultiDecision | None  # every cell's setpoints, when mapped
     placed: list[int]  # settled at their out-feed goal for `dwell` cycles: to be taken off
-    goals: dict[int, Pose]  # the goal each routed object with a pose is driven to now
+    targets: FloatArray  # (m, 3): the goal each is driven to now
     traffic_ms: float  # the time traffic took (ms) ...
     cycle_ms: float  # ... within the whole cycle's (ms): the controller's time per cycle
+
+    @property
+    def goals(self) -> dict[int, Pose]:
+        """The goal of each object commanded, by id."""
+        return dict(zip(self.ids, map(tuple, self.targets.tolist()), strict=True))
 
 
 @dataclass
@@ -236,62 +241,49 @@ class ConveyorControl:
             elif ident not in self.traffic.objects or ident in self.unannounced:
                 self.unannounced[ident] = pose
                 self.traffic.observe_unannounced(ident, pose)
-        current = {
-            ident: known.estimate if now - known.seen <= s.pose_timeout + 1e-9 else None
-            for ident, known in self.known.items()
-        }
+        timeout = s.pose_timeout + 1e-9
+        ids = self.traffic.routed_ids
+        in_order = (self.known[ident] for ident in ids)
+        at = pose_rows(known.estimate if now - known.seen <= timeout else None for known in in_order)
         before_traffic = time.perf_counter()
-        goals = self.traffic.update(now, current)
+        self.traffic.cycle(now, at)
         after_traffic = time.perf_counter()
-        ids: list[int] = []
-        seen: list[Pose] = []
-        driven_to: list[Pose] = []
-        driven: list[bool] = []
-        corners: list[bool] = []
-        placed: list[int] = []
-        for ident, estimate in current.items():
-            if estimate is None:
-                continue
-            goal = goals.get(ident)
-            arrived = self.traffic.arrived(ident)
-            ids.append(ident)
-            seen.append(estimate)
-            driven_to.append(estimate if goal is None else goal)
-            driven.append(goal is not None)
-            corners.append(not arrived)
-            if self._settled(ident, arrived):
-                placed.append(ident)
-        estimates = np.array(seen, dtype=float).reshape(-1, 3)
-        targets = np.array(driven_to, dtype=float).reshape(-1, 3)
-        moving = np.array(driven, dtype=bool)
-        waypoints = np.array(corners, dtype=bool)
+        present = ~np.isnan(at[:, 0])
+        rows = np.flatnonzero(present)
+        commanded = [ids[k] for k in rows.tolist()]
+        estimates, targets = at[present], self.traffic.goals[present]
+        arrived = self.traffic.arrived_rows
+        # Every known object is routed, so every one seen has a goal.
+        moving = np.ones(rows.size, dtype=bool)
+        waypoints = ~arrived[present]
+        placed = [ids[k] for k in np.flatnonzero(present & arrived).tolist() if self._settled(ids[k])]
         decision = None
         if map_cells:
-            decision = self.controller.update(estimates, targets, moving, measured_steer, ids, waypoints)
+            decision = self.controller.update(
+                estimates, targets, moving, measured_steer, commanded, waypoints
+            )
             twists = decision.twists
         else:
-            twists, _ = self.controller.plan(estimates, targets, moving, ids, waypoints)
+            twists, _ = self.controller.plan(estimates, targets, moving, commanded, waypoints)
         end = time.perf_counter()
         return ControlCycle(
-            ids,
+            commanded,
             estimates,
             twists,
             moving,
             decision,
             placed,
-            goals,
+            targets,
             1e3 * (after_traffic - before_traffic),
             1e3 * (end - begin),
         )
 
-    def _settled(self, ident: int, arrived: bool) -> bool:
-        """Whether `ident`'s estimate has been at its out-feed goal for `dwell` cycles (it has
-        `arrived` at the last slot of its route)."""
+    def _settled(self, ident: int) -> bool:
+        """Whether `ident`, seen now at the last slot of its route, has had its estimate at its
+        out-feed goal for `dwell` cycles."""
         s, known = self.setup, self.known[ident]
-        if not arrived or known.estimate is None:
-            known.settled = 0
-            return False
         goal, estimate = self.destination(ident), known.estimate
+        assert estimate is not None
         close = (
             math.hypot(estimate[0] - goal[0], estimate[1] - goal[1]) <= s.placement_xy
             and abs(wrap_scalar(estimate[2] - goal[2])) <= s.placement_yaw

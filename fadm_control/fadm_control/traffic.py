@@ -34,10 +34,12 @@ import heapq
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 from numpy.typing import NDArray
 
+from fadm_core.arrays import FloatArray
 from fadm_core.config import CellLayout
 from fadm_core.footprints import posed
 
@@ -145,9 +147,6 @@ class Tracked:
     front: int = 0  # index of the last slot it holds
     reached: int = 0  # index of the last slot whose centre it has reached
     waiting_since: float | None = None  # s, since when it asks for route[front + 1]
-    turned: bool = False  # its yaw is off by more than max_yaw_error
-    # (s, m, goal): when it last came closer to its goal, how close, and that goal
-    progress: tuple[float, float, Pose | None] = (0.0, math.inf, None)
     stuck: bool = False  # no progress for stuck_after s: it holds its slots like an object that never moves
     lost: bool = False  # no pose: it holds its slots and gets no goal
     static: set[Slot] = field(default_factory=set)  # slots held by an object that is not routed
@@ -200,6 +199,10 @@ class Traffic:
         self.stuck_after = stuck_after
         self.objects: dict[int, Tracked] = {}
         self.holder: dict[Slot, int] = {}
+        # The holder of every slot by its index (column * rows + row), -1 for none: `holder` in an
+        # array, kept in step by _take and _free.
+        self._held_by = np.full(grid.cols * grid.rows, -1, dtype=np.int64)
+        self._rows = _Rows()
         self.deadlocks = 0  # objects that waited longer than stall_limit (each counted once)
         self.conflicts = 0  # unannounced objects seen in slots reserved for another
         self.diverted = 0  # objects sent to another out-feed, theirs cut off for good
@@ -238,6 +241,8 @@ class Traffic:
         """Take object `ident`, now at `pose` (centred in a free slot), to `destination`.
 
         Returns why it is refused, or None; a refused object is not taken (nor reserved for)."""
+        if ident < 0:
+            return f"object id {ident} is negative (ids are uint32)"
         if ident in self.objects:
             return f"object {ident} is already known"
         start = self.grid.slot_of(pose[0], pose[1])
@@ -251,30 +256,35 @@ class Traffic:
         final = self.grid.slot_of(destination[0], destination[1])
         assert final is not None
         route = self._route(start, final, avoid_static=True)
-        self.objects[ident] = Tracked(ident, route, destination, final in self.out_feeds)
-        self.holder[start] = ident
+        tracked = Tracked(ident, route, destination, final in self.out_feeds)
+        self.objects[ident] = tracked
+        self._take(start, ident)
+        self._rows.append(tracked, self._row_of(tracked))
         return None
 
     def observe_unannounced(self, ident: int, pose: Pose) -> None:
         """An object seen by the pose source but never added: hold every slot its grown footprint
         touches, for good (it is kept clear of). Slots reserved for others are counted as conflicts."""
+        if ident < 0:
+            raise ValueError(f"object id {ident} is negative (ids are uint32)")
         tracked = self.objects.setdefault(ident, Tracked(ident, [], pose, False))
         if tracked.routed:
             return
         for slot in self.grid.overlapping(self._grown_corners(pose)):
             holder = self.holder.get(slot)
             if holder is None:
-                self.holder[slot] = ident
+                self._take(slot, ident)
                 tracked.static.add(slot)
             elif holder != ident:
                 self.conflicts += 1
 
     def remove(self, ident: int) -> None:
         """Object `ident` left the table (an out-feed took it): its slots are free."""
-        self.objects.pop(ident)
+        if self.objects.pop(ident).routed:
+            self._rows.delete(ident)
         self._stalled.discard(ident)
         for slot in [s for s, holder in self.holder.items() if holder == ident]:
-            del self.holder[slot]
+            self._free(slot)
 
     def held(self, ident: int) -> list[Slot]:
         return [s for s, holder in self.holder.items() if holder == ident]
@@ -284,26 +294,71 @@ class Traffic:
         tracked = self.objects[ident]
         return tracked.routed and tracked.reached == len(tracked.route) - 1
 
+    def _take(self, slot: Slot, ident: int) -> None:
+        self.holder[slot] = ident
+        self._held_by[self._index(slot)] = ident
+
+    def _free(self, slot: Slot) -> None:
+        del self.holder[slot]
+        self._held_by[self._index(slot)] = -1
+
+    def _index(self, slot: Slot) -> int:
+        return slot[0] * self.grid.rows + slot[1]
+
     # -- each cycle -----------------------------------------------------------------------------
 
+    @property
+    def routed_ids(self) -> list[int]:
+        """The routed objects' ids, in the order of the rows of `cycle`'s poses and of `goals`."""
+        return self._rows.ids_list
+
+    @property
+    def goals(self) -> FloatArray:
+        """(m, 3): each routed object's goal (x, y m, yaw rad), as of the last cycle."""
+        return self._rows.goal
+
+    @property
+    def arrived_rows(self) -> NDArray[np.bool_]:
+        """(m,): whether each routed object has reached the last slot of its route."""
+        return self._rows.reached == self._rows.last
+
     def update(self, now: float, poses: Mapping[int, Pose | None]) -> dict[int, Pose]:
-        """The goal of every routed object that has a pose, for its pose estimate in `poses`
-        (None: lost, its slots stay held). `now` in s orders the requests."""
-        seen: list[Tracked] = []
-        for ident, tracked in self.objects.items():
-            if not tracked.routed:
-                continue
-            pose = poses.get(ident)
-            tracked.lost = pose is None
-            if pose is not None:
-                self._advance(tracked, pose)
-                self._watch(tracked, pose, self._goal(tracked), now)
-                tracked.turned = (
-                    abs(math.remainder(pose[2] - tracked.final[2], 2.0 * math.pi)) > self.max_yaw_error
-                )
-                seen.append(tracked)
+        """`cycle` for the pose estimates in `poses` (by id; None or missing: lost); the goal of
+        every routed object that has a pose."""
+        at = pose_rows([poses.get(ident) for ident in self._rows.ids_list])
+        self.cycle(now, at)
+        present = ~np.isnan(at[:, 0])
+        goals = self._rows.goal[present]
+        return dict(zip(self._rows.ids[present].tolist(), map(tuple, goals.tolist()), strict=True))
+
+    def cycle(self, now: float, at: FloatArray) -> None:
+        """One cycle at `now` (s, which orders the requests) for the routed objects' pose
+        estimates `at` ((m, 3), in the order of `routed_ids`; a row of NaN: no pose, the object
+        is lost and its slots stay held). Their goals are then in `goals`.
+
+        What every object needs each cycle is checked in arrays over the routed objects (`_Rows`):
+        whether it reached the next slot of its run or left the last one behind, whether it came
+        closer to its goal, how far it is turned. Only the objects where something happens (a slot
+        reached or left, a free slot to ask for, a holder that may never move) go through the
+        reservations one by one."""
+        rows = self._rows
+        lost = np.isnan(at[:, 0])
+        for k in (lost != rows.lost).nonzero()[0].tolist():
+            rows.tracked[k].lost = bool(lost[k])
+        rows.lost = lost
+        present = ~lost
+        # NaN marks no slot to reach (or leave): every comparison with it is False, as for the lost.
+        reaches = ((at[:, :2] - rows.ahead) * rows.step).sum(axis=1)
+        leaves = np.abs(at[:, :2] - rows.behind).max(axis=1)
+        moved = (reaches >= -self.tracking) | (leaves >= self.grid.size - self.release_slack)
+        for k in moved.nonzero()[0].tolist():
+            pose_x, pose_y, pose_yaw = at[k].tolist()
+            self._advance(rows.tracked[k], (pose_x, pose_y, pose_yaw))
+            self._refresh(k)
+        self._watch(now, at, present)
+        turned = np.abs(_wrap(at[:, 2] - rows.final_yaw)) > self.max_yaw_error
+        rows.turned = np.where(present, turned, rows.turned)
         self._grant(now)
-        return {tracked.ident: self._goal(tracked) for tracked in seen}
 
     def _advance(self, tracked: Tracked, pose: Pose) -> None:
         """Mark the slots of the straight run ahead that `pose` has reached; release those behind."""
@@ -319,53 +374,106 @@ class Traffic:
             cx, cy = grid.centre(route[tracked.rear])
             if max(abs(pose[0] - cx), abs(pose[1] - cy)) < grid.size - self.release_slack:
                 break
-            del self.holder[route[tracked.rear]]
+            self._free(route[tracked.rear])
             tracked.rear += 1
 
-    def _watch(self, tracked: Tracked, pose: Pose, goal: Pose, now: float) -> None:
-        """Mark `tracked` stuck when it has come no closer to its `goal` for `stuck_after` s."""
-        distance = math.hypot(pose[0] - goal[0], pose[1] - goal[1])
-        since, closest, before = tracked.progress
-        if (
-            goal != before
-            or distance < closest - self.tracking
-            or distance <= self.tracking
-            or tracked.waiting_since is not None
-        ):
-            tracked.progress = (now, distance, goal)
-            tracked.stuck = False
-        else:
-            tracked.stuck = now - since > self.stuck_after
+    def _watch(self, now: float, at: FloatArray, present: NDArray[np.bool_]) -> None:
+        """Mark the objects that have come no closer to their goal for `stuck_after` s as stuck
+        (`at`: (m, 3) poses of the rows, those `present` seen now)."""
+        rows = self._rows
+        off = at[:, :2] - rows.goal[:, :2]
+        distance = np.hypot(off[:, 0], off[:, 1])
+        closer = (
+            (rows.goal != rows.watched).any(axis=1)
+            | (distance < rows.closest - self.tracking)
+            | (distance <= self.tracking)
+            | ~np.isnan(rows.waiting_since)
+        )
+        reset = present & closer
+        rows.since = np.where(reset, now, rows.since)
+        rows.closest = np.where(reset, distance, rows.closest)
+        rows.watched = np.where(reset[:, None], rows.goal, rows.watched)
+        stuck = np.where(reset, False, np.where(present, now - rows.since > self.stuck_after, rows.stuck))
+        for k in (stuck != rows.stuck).nonzero()[0].tolist():
+            rows.tracked[k].stuck = bool(stuck[k])
+        rows.stuck = stuck
 
     def _grant(self, now: float) -> None:
-        """Give free next slots to the objects asking for them, first asked first served."""
-        asking = []
-        for tracked in self.objects.values():
-            if not tracked.routed or tracked.front == len(tracked.route) - 1:
-                tracked.waiting_since = None
-                continue
-            if tracked.front - tracked.reached >= self.lookahead or tracked.turned or tracked.lost:
-                continue
-            if tracked.waiting_since is None:
-                tracked.waiting_since = now
-            asking.append(tracked)
-        asking.sort(key=lambda t: (t.waiting_since, t.ident))
-        for tracked in asking:
+        """Give free next slots to the objects asking for them, first asked first served.
+
+        An object whose next slot is held by one that will move on (routed, seen, not stuck, and
+        not about to park at a destination that is no out-feed) can only wait: it is not gone
+        through one by one, as neither a grant nor a route around can come of it this cycle."""
+        rows = self._rows
+        done = rows.front == rows.last
+        for k in (done & ~np.isnan(rows.waiting_since)).nonzero()[0].tolist():
+            self._set_waiting(k, None)
+        asking = ~done & (rows.front - rows.reached < self.lookahead) & ~rows.turned & ~rows.lost
+        for k in (asking & np.isnan(rows.waiting_since)).nonzero()[0].tolist():
+            self._set_waiting(k, now)
+        ask = asking.nonzero()[0]
+        if not ask.size:
+            return
+        holder = self._held_by[rows.wanted[ask]]
+        moving_on = ~rows.lost & ~rows.stuck & (rows.out_feed | (rows.front < rows.last - 1))
+        order = np.argsort(rows.ids)
+        row = order[np.minimum(np.searchsorted(rows.ids, holder, sorter=order), rows.ids.size - 1)]
+        waits = (holder >= 0) & (rows.ids[row] == holder) & moving_on[row]
+        for k in ask[waits].tolist():
+            if now - rows.waiting_since[k] > self.stall_limit and rows.ids_list[k] not in self._stalled:
+                self._stalled.add(rows.ids_list[k])
+                self.deadlocks += 1
+        candidates = sorted(ask[~waits].tolist(), key=lambda k: (rows.waiting_since[k], rows.ids_list[k]))
+        for k in candidates:
+            tracked = rows.tracked[k]
             wanted = tracked.route[tracked.front + 1]
-            holder = self.holder.get(wanted)
-            if holder is None and wanted not in self.blocked:
-                self.holder[wanted] = tracked.ident
+            holder_of = self.holder.get(wanted)
+            if holder_of is None and wanted not in self.blocked:
+                self._take(wanted, tracked.ident)
                 tracked.front += 1
                 tracked.goal = None
-                tracked.waiting_since = None
+                self._set_waiting(k, None)
                 self._stalled.discard(tracked.ident)
+                self._refresh(k)
                 continue
-            if holder is not None and self._is_static(holder):
+            if holder_of is not None and self._is_static(holder_of):
                 self._replan(tracked)
+                self._refresh(k)
             assert tracked.waiting_since is not None
             if now - tracked.waiting_since > self.stall_limit and tracked.ident not in self._stalled:
                 self._stalled.add(tracked.ident)
                 self.deadlocks += 1
+
+    def _set_waiting(self, k: int, since: float | None) -> None:
+        self._rows.tracked[k].waiting_since = since
+        self._rows.waiting_since[k] = math.nan if since is None else since
+
+    def _row_of(self, tracked: Tracked) -> _Row:
+        """What the rows' arrays hold of `tracked`'s place on its route."""
+        route, grid = tracked.route, self.grid
+        last = len(route) - 1
+        if tracked.reached < tracked.front:
+            ahead = grid.centre(route[tracked.reached + 1])
+            step = _step(route[tracked.reached], route[tracked.reached + 1])
+        else:
+            ahead, step = (math.nan, math.nan), (0, 0)
+        behind = grid.centre(route[tracked.rear]) if tracked.rear < tracked.reached else (math.nan, math.nan)
+        wanted = self._index(route[tracked.front + 1]) if tracked.front < last else 0
+        return _Row(
+            tracked.reached,
+            tracked.front,
+            last,
+            ahead,
+            step,
+            behind,
+            self._goal(tracked),
+            tracked.final[2],
+            wanted,
+            tracked.out_feed,
+        )
+
+    def _refresh(self, k: int) -> None:
+        self._rows.put(k, self._row_of(self._rows.tracked[k]))
 
     def _is_static(self, ident: int) -> bool:
         other = self.objects[ident]
@@ -459,3 +567,94 @@ class Traffic:
 
 def _step(a: Slot, b: Slot) -> Slot:
     return b[0] - a[0], b[1] - a[1]
+
+
+def _wrap(angle: FloatArray) -> FloatArray:
+    """`angle` (rad) to [-pi, pi]."""
+    return angle - 2.0 * math.pi * np.round(angle / (2.0 * math.pi))
+
+
+_NOWHERE = (math.nan, math.nan, math.nan)
+
+
+def pose_rows(poses: Iterable[Pose | None]) -> FloatArray:
+    """(m, 3) rows of `poses` (x, y m, yaw rad), a row of NaN for each None."""
+    flat = chain.from_iterable(_NOWHERE if pose is None else pose for pose in poses)
+    return np.fromiter(flat, dtype=float).reshape(-1, 3)
+
+
+@dataclass(frozen=True)
+class _Row:
+    """One routed object's place on its route, as `_Rows` holds it."""
+
+    reached: int
+    front: int
+    last: int  # the index of its route's last slot
+    ahead: tuple[float, float]  # m: the centre of the next slot of its run (NaN: none held)
+    step: tuple[int, int]  # the move to it
+    behind: tuple[float, float]  # m: the centre of the slot it has yet to leave (NaN: none)
+    goal: Pose
+    final_yaw: float
+    wanted: int  # the index of the slot after its front (0 at its destination)
+    out_feed: bool
+
+
+class _Rows:
+    """The routed objects in arrays, a row each in the order they were added: what traffic
+    checks of every object every cycle (`Traffic.update`). Their places on their routes are put
+    from the objects (`put`); whether each has come closer to its goal (`since`, `closest`,
+    `watched`) and is turned live here only."""
+
+    def __init__(self) -> None:
+        self.tracked: list[Tracked] = []
+        self.ids_list: list[int] = []
+        self.ids = np.zeros(0, dtype=np.int64)
+        self.reached = np.zeros(0, dtype=np.int64)
+        self.front = np.zeros(0, dtype=np.int64)
+        self.last = np.zeros(0, dtype=np.int64)
+        self.ahead = np.zeros((0, 2))
+        self.step = np.zeros((0, 2))
+        self.behind = np.zeros((0, 2))
+        self.goal = np.zeros((0, 3))
+        self.final_yaw = np.zeros(0)
+        self.wanted = np.zeros(0, dtype=np.int64)
+        self.out_feed = np.zeros(0, dtype=bool)
+        self.lost = np.zeros(0, dtype=bool)
+        self.stuck = np.zeros(0, dtype=bool)
+        self.turned = np.zeros(0, dtype=bool)
+        self.waiting_since = np.zeros(0)  # s; NaN: not asking
+        self.since = np.zeros(0)  # s: when it last came closer to its goal ...
+        self.closest = np.zeros(0)  # m: ... how close ...
+        self.watched = np.zeros((0, 3))  # ... and that goal (NaN: none yet)
+
+    def append(self, tracked: Tracked, row: _Row) -> None:
+        self.tracked.append(tracked)
+        self.ids_list.append(tracked.ident)
+        for name, value in (
+            ("ids", tracked.ident),
+            ("lost", tracked.lost),
+            ("stuck", tracked.stuck),
+            ("turned", False),
+            ("waiting_since", math.nan if tracked.waiting_since is None else tracked.waiting_since),
+            ("since", 0.0),
+            ("closest", math.inf),
+            ("watched", _NOWHERE),
+            *_fields(row),
+        ):
+            array = getattr(self, name)
+            setattr(self, name, np.concatenate([array, np.asarray([value], dtype=array.dtype)]))
+
+    def delete(self, ident: int) -> None:
+        k = self.ids_list.index(ident)
+        del self.tracked[k], self.ids_list[k]
+        for name, array in list(vars(self).items()):
+            if isinstance(array, np.ndarray):
+                setattr(self, name, np.delete(array, k, axis=0))
+
+    def put(self, k: int, row: _Row) -> None:
+        for name, value in _fields(row):
+            getattr(self, name)[k] = value
+
+
+def _fields(row: _Row) -> list[tuple[str, object]]:
+    return [(name, getattr(row, name)) for name in _Row.__dataclass_fields__]

@@ -158,3 +158,23 @@ def test_a_parcel_whose_out_feed_is_cut_off_for_good_is_diverted_to_another() ->
     world.observe_unannounced(99, at(grid, 1, 1))  # column 1 runs south: (1, 0) is cut off
     delivered, _ = drive(world, {1: at(grid, 0, 1)}, 10.0)
     assert delivered == {1} and world.diverted == 1 and world.deadlocks == 0
+
+
+def test_a_parcel_behind_one_that_parks_on_its_route_is_routed_round_it() -> None:
+    """An object parked at a destination that is no out-feed never moves on: one whose route
+    runs through it goes round as soon as it asks for that slot, and meanwhile both keep the gap."""
+    world = traffic(out_feeds=[(4, 1)])
+    grid = world.grid
+    assert world.add(1, at(grid, 1, 1), at(grid, 2, 1)) is None
+    assert world.add(2, at(grid, 0, 1), at(grid, 4, 1)) is None
+    assert (2, 1) in world.objects[2].route
+    _, least = drive(world, {1: at(grid, 1, 1), 2: at(grid, 0, 1)}, 20.0, removing=False)
+    assert world.arrived(1) and world.arrived(2) and world.deadlocks == 0
+    assert (2, 1) not in world.objects[2].route
+    assert least >= PITCH + MARGIN - 0.002 - 0.01 - 1e-9  # as above
+
+
+def test_ids_are_non_negative() -> None:
+    world = traffic()
+    reason = world.add(-1, at(world.grid, 0, 0), at(world.grid, 3, 0))
+    assert reason == "object id -1 is negative (ids are uint32)"
