@@ -250,9 +250,12 @@ class Traffic:
             return f"object {ident} at ({pose[0]:.4g}, {pose[1]:.4g}) m is off the slots"
         if start in self.holder:
             return f"object {ident}'s slot {start} is reserved by object {self.holder[start]}"
-        reason = self.refuse_destination(ident, start, destination)
+        reachable = self._reachable(start, destination)
+        reason = self.refuse_destination(ident, start, reachable)
         if reason is not None:
             return reason
+        self.diverted += int(reachable != destination)
+        destination = reachable
         final = self.grid.slot_of(destination[0], destination[1])
         assert final is not None
         route = self._route(start, final, avoid_static=True)
@@ -261,6 +264,20 @@ class Traffic:
         self._take(start, ident)
         self._rows.append(tracked, self._row_of(tracked))
         return None
+
+    def _reachable(self, start: Slot, destination: Pose) -> Pose:
+        """`destination`, unless it is an out-feed in service that the lanes round the blocked
+        slots do not reach from `start`: then the nearest out-feed they do reach (the parcel is
+        diverted, as one cut off on its way), if there is one."""
+        if not all(math.isfinite(v) for v in destination):
+            return destination
+        slot = self.grid.slot_of(destination[0], destination[1])
+        if slot is None or slot not in self.out_feeds or slot in self.blocked:
+            return destination
+        if self._route(start, slot, avoid_static=True):
+            return destination
+        nearest = self._nearest_out_feed(start, slot)
+        return (*self.grid.centre(nearest[-1]), destination[2]) if nearest else destination
 
     def observe_unannounced(self, ident: int, pose: Pose) -> None:
         """An object seen by the pose source but never added: hold every slot its grown footprint
@@ -489,21 +506,22 @@ class Traffic:
         front = tracked.route[tracked.front]
         rest = self._route(front, tracked.route[-1], avoid_static=True)
         if not rest and tracked.out_feed:
-            reachable = [
-                route
-                for route in (
-                    self._route(front, slot, avoid_static=True)
-                    for slot in sorted(self.out_feeds - self.blocked - {tracked.route[-1]})
-                )
-                if route
-            ]
-            if reachable:
-                rest = min(reachable, key=len)
+            rest = self._nearest_out_feed(front, tracked.route[-1])
+            if rest:
                 tracked.final = (*self.grid.centre(rest[-1]), tracked.final[2])
                 self.diverted += 1
         if rest:
             tracked.route = tracked.route[: tracked.front] + rest
             tracked.goal = None
+
+    def _nearest_out_feed(self, start: Slot, instead: Slot) -> list[Slot]:
+        """The fewest moves from `start` to an out-feed in service other than `instead`, around the
+        slots that never free; [] when none is reachable."""
+        routes = (
+            self._route(start, slot, avoid_static=True)
+            for slot in sorted(self.out_feeds - self.blocked - {instead})
+        )
+        return min((route for route in routes if route), key=len, default=[])
 
     def _goal(self, tracked: Tracked) -> Pose:
         """The end of the straight run of held slots from the last reached one; the destination

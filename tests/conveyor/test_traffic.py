@@ -178,3 +178,19 @@ def test_ids_are_non_negative() -> None:
     world = traffic()
     reason = world.add(-1, at(world.grid, 0, 0), at(world.grid, 3, 0))
     assert reason == "object id -1 is negative (ids are uint32)"
+
+
+def test_a_parcel_whose_out_feed_the_lanes_cannot_reach_goes_to_the_nearest_they_do() -> None:
+    """Dead cells can leave an out-feed in service that no lane round them reaches from an
+    in-feed: the parcel is taken, to the nearest out-feed the lanes reach, and counted."""
+    world = traffic(out_feeds=[(1, 0), (3, 0)], blocked=[(1, 1)])  # column 1 runs south
+    grid = world.grid
+    assert world.add(1, at(grid, 0, 1), at(grid, 1, 0)) is None
+    assert world.objects[1].route[-1] == (3, 0) and world.objects[1].final == at(grid, 3, 0)
+    assert world.diverted == 1
+    delivered, _ = drive(world, {1: at(grid, 0, 1)}, 10.0)
+    assert delivered == {1} and world.deadlocks == 0
+    # With no out-feed left to reach, the parcel is refused with the reason.
+    world = traffic(out_feeds=[(1, 0)], blocked=[(1, 1)])
+    assert "no route" in str(world.add(1, at(grid, 0, 1), at(grid, 1, 0)))
+    assert world.diverted == 0
