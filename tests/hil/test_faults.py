@@ -68,9 +68,12 @@ def test_estop_a_killed_driver_and_an_unplugged_port_stop_every_wheel_and_the_lo
     confirmed = time.time()
     assert response.success, response.message
     confirm_bound = CONFIRM_WITHIN_S + JITTER + rig.frozen(pressed, confirmed)
-    stopped = rig.wait_stopped(pressed, "every wheel stopped by the e-stop", rig.truth)
+    # The boards latch it at the latest when they confirm it, and only from then must every wheel
+    # ramp down: wheels that happened to be at rest when it was pressed may still have spun up
+    # under the controller's commands until then.
+    stopped = rig.wait_stopped(confirmed, "every wheel stopped by the e-stop", rig.truth)
     peak = rig.peak_wheel_rate(pressed, stopped, rig.truth)
-    bound = stop_time(peak) + JITTER + rig.frozen(pressed, stopped)
+    bound = (confirmed - pressed) + stop_time(peak) + JITTER + rig.frozen(pressed, stopped)
     held = loop.wait_at_rest("the object at rest after the e-stop")
     time.sleep(HOLD)
     released = time.time()
