@@ -33,7 +33,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from itertools import chain
 
 import numpy as np
@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 from fadm_core.arrays import FloatArray
 from fadm_core.config import CellLayout
 from fadm_core.footprints import posed
+from fadm_core.se2 import wrap_angle
 
 Pose = tuple[float, float, float]
 Slot = tuple[int, int]  # (column, row)
@@ -150,7 +151,6 @@ class Tracked:
     stuck: bool = False  # no progress for stuck_after s: it holds its slots like an object that never moves
     lost: bool = False  # no pose: it holds its slots and gets no goal
     static: set[Slot] = field(default_factory=set)  # slots held by an object that is not routed
-    goal: Pose | None = None  # the goal for the run it is on, until the run changes
     routed: bool = field(init=False)  # it has a route: a static object never gets one
 
     def __post_init__(self) -> None:
@@ -373,7 +373,7 @@ class Traffic:
             self._advance(rows.tracked[k], (pose_x, pose_y, pose_yaw))
             self._refresh(k)
         self._watch(now, at, present)
-        turned = np.abs(_wrap(at[:, 2] - rows.final_yaw)) > self.max_yaw_error
+        turned = np.abs(wrap_angle(at[:, 2] - rows.final_yaw)) > self.max_yaw_error
         rows.turned = np.where(present, turned, rows.turned)
         self._grant(now)
 
@@ -386,7 +386,6 @@ class Traffic:
             if (pose[0] - ahead[0]) * ux + (pose[1] - ahead[1]) * uy < -self.tracking:
                 break
             tracked.reached += 1
-            tracked.goal = None
         while tracked.rear < tracked.reached:
             cx, cy = grid.centre(route[tracked.rear])
             if max(abs(pose[0] - cx), abs(pose[1] - cy)) < grid.size - self.release_slack:
@@ -448,7 +447,6 @@ class Traffic:
             if holder_of is None and wanted not in self.blocked:
                 self._take(wanted, tracked.ident)
                 tracked.front += 1
-                tracked.goal = None
                 self._set_waiting(k, None)
                 self._stalled.discard(tracked.ident)
                 self._refresh(k)
@@ -512,7 +510,6 @@ class Traffic:
                 self.diverted += 1
         if rest:
             tracked.route = tracked.route[: tracked.front] + rest
-            tracked.goal = None
 
     def _nearest_out_feed(self, start: Slot, instead: Slot) -> list[Slot]:
         """The fewest moves from `start` to an out-feed in service other than `instead`, around the
@@ -525,22 +522,16 @@ class Traffic:
 
     def _goal(self, tracked: Tracked) -> Pose:
         """The end of the straight run of held slots from the last reached one; the destination
-        at the end of the route. Kept until the object reaches a slot, is granted one or is routed
-        anew."""
-        if tracked.goal is not None:
-            return tracked.goal
+        at the end of the route."""
         route, last = tracked.route, len(tracked.route) - 1
         if tracked.reached == last:
-            goal = tracked.final
-        else:
-            start = end = tracked.reached
-            step = _step(route[start], route[start + 1]) if start < tracked.front else (0, 0)
-            while end < tracked.front and _step(route[end], route[end + 1]) == step:
-                end += 1
-            x, y = self.grid.centre(route[end]) if end < last else tracked.final[:2]
-            goal = (x, y, tracked.final[2])
-        tracked.goal = goal
-        return goal
+            return tracked.final
+        start = end = tracked.reached
+        step = _step(route[start], route[start + 1]) if start < tracked.front else (0, 0)
+        while end < tracked.front and _step(route[end], route[end + 1]) == step:
+            end += 1
+        x, y = self.grid.centre(route[end]) if end < last else tracked.final[:2]
+        return x, y, tracked.final[2]
 
     # -- routes ---------------------------------------------------------------------------------
 
@@ -585,11 +576,6 @@ class Traffic:
 
 def _step(a: Slot, b: Slot) -> Slot:
     return b[0] - a[0], b[1] - a[1]
-
-
-def _wrap(angle: FloatArray) -> FloatArray:
-    """`angle` (rad) to [-pi, pi]."""
-    return angle - 2.0 * math.pi * np.round(angle / (2.0 * math.pi))
 
 
 _NOWHERE = (math.nan, math.nan, math.nan)
@@ -675,4 +661,4 @@ class _Rows:
 
 
 def _fields(row: _Row) -> list[tuple[str, object]]:
-    return [(name, getattr(row, name)) for name in _Row.__dataclass_fields__]
+    return [(f.name, getattr(row, f.name)) for f in fields(row)]
