@@ -264,7 +264,7 @@ class ConveyorControl:
             )
             twists = decision.twists
         else:
-            twists, _ = self.controller.plan(estimates, targets, moving, commanded, waypoints)
+            twists = self.controller.plan(estimates, targets, moving, commanded, waypoints)
         end = time.perf_counter()
         return ControlCycle(
             commanded,

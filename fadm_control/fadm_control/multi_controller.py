@@ -58,7 +58,7 @@ class MultiObjectController:
         self.accel_max, self.period = accel_max, period
         self.brake_accel = brake_accel
         self.waypoint_gain = waypoint_gain
-        # The last commanded twists (m, 3) by object id (sorted).
+        # The last commanded twists (m, 3) and the ids of their objects.
         self._last: tuple[NDArray[np.int64], FloatArray] = (np.zeros(0, dtype=np.int64), np.zeros((0, 3)))
 
     def set_dead(self, dead: NDArray[np.bool_]) -> None:
@@ -72,28 +72,39 @@ class MultiObjectController:
         moving: NDArray[np.bool_],
         ids: Sequence[int] = (),
         waypoints: NDArray[np.bool_] | None = None,
-    ) -> tuple[NDArray[np.float64], Claim | None]:
+        claim: Claim | None = None,
+    ) -> NDArray[np.float64]:
         """Each object's commanded twist ((m, 3): centre velocity m/s, yaw rate rad/s) for objects
         at `poses` ((m, 3): x, y m, yaw rad) driven to `goals` ((m, 3)); zero for objects not
-        `moving` ((m,) bool: lost, or with no goal). Also the cells they claim (None for none).
-        `ids`: the objects' ids, which the acceleration limit needs (`accel_max`). `waypoints`
-        ((m,) bool): goals that are not the object's last (a corner of its route), approached
-        with the translation gains times `waypoint_gain`: on the braking curve rather than the
-        law's slower exponential tail."""
+        `moving` ((m,) bool: lost, or with no goal). `ids`: the objects' ids, which the
+        acceleration limit needs (`accel_max`). `waypoints` ((m,) bool): goals that are not the
+        object's last (a corner of its route), approached with the translation gains times
+        `waypoint_gain`: on the braking curve rather than the law's slower exponential tail.
+        `claim`: `cells.claim(poses)`, if known.
+
+        Only the objects whose motion could be too fast for some cell under them are checked cell
+        by cell: the speed at a point r from the centre is at most |v| + |omega| r, and no claimed
+        cell lies further than `cells.claim_radius`."""
         if not poses.shape[0]:
-            return np.zeros((0, 3)), None
-        claim = self.cells.claim(poses)
+            return np.zeros((0, 3))
         twists = self._twists(poses, goals)
         if waypoints is not None:
             twists[waypoints, :2] *= self.waypoint_gain
         law_twists = self._braked(poses, goals, twists)
-        vx, vy = self.cells.rigid(claim.index, poses, law_twists)
-        live = claim.claimed & ~self.cells.dead[claim.index] & moving[:, None]
-        fastest = np.where(live, np.hypot(vx, vy), 0.0).max(axis=1)
-        scale = np.where(
-            fastest > self.max_wheel_speed, self.max_wheel_speed / np.maximum(fastest, 1e-300), 1.0
+        bound = (
+            np.hypot(law_twists[:, 0], law_twists[:, 1]) + np.abs(law_twists[:, 2]) * self.cells.claim_radius
         )
-        return self._limited(ids, law_twists * (scale * moving)[:, None]), claim
+        scale = moving.astype(np.float64)
+        fast = np.flatnonzero(moving & (bound > self.max_wheel_speed))
+        if fast.size:
+            some = self.cells.claim(poses[fast]) if claim is None else claim.rows(fast)
+            vx, vy = self.cells.rigid(some.index, poses[fast], law_twists[fast])
+            live = some.claimed & ~self.cells.dead[some.index]
+            fastest = np.where(live, np.hypot(vx, vy), 0.0).max(axis=1)
+            scale[fast] = np.where(
+                fastest > self.max_wheel_speed, self.max_wheel_speed / np.maximum(fastest, 1e-300), 1.0
+            )
+        return self._limited(ids, law_twists * scale[:, None])
 
     def update(
         self,
@@ -106,7 +117,8 @@ class MultiObjectController:
     ) -> MultiDecision:
         """`plan`, and its twists mapped to setpoints for every cell (`ObjectCells.setpoints`,
         where `measured_steer` is explained)."""
-        twists, claim = self.plan(poses, goals, moving, ids, waypoints)
+        claim = self.cells.claim(poses) if poses.shape[0] else None
+        twists = self.plan(poses, goals, moving, ids, waypoints, claim)
         mapped = self.cells.setpoints(poses, twists, moving, measured_steer, claim)
         return MultiDecision(mapped.commands, twists, mapped.owner, mapped.presteered, mapped.conflicts)
 
@@ -142,11 +154,15 @@ class MultiObjectController:
             return twists
         wanted = np.asarray(ids, dtype=np.int64)
         last_ids, last = self._last
-        previous = np.zeros_like(twists)
-        if last_ids.size and wanted.size:
-            slot = np.minimum(np.searchsorted(last_ids, wanted), last_ids.size - 1)
-            known = last_ids[slot] == wanted
-            previous[known] = last[slot[known]]
+        if np.array_equal(wanted, last_ids):  # the same objects as last cycle, as they mostly are
+            previous = last
+        else:
+            previous = np.zeros_like(twists)
+            if last_ids.size and wanted.size:
+                order = np.argsort(last_ids)
+                slot = order[np.minimum(np.searchsorted(last_ids, wanted, sorter=order), last_ids.size - 1)]
+                known = last_ids[slot] == wanted
+                previous[known] = last[slot[known]]
         change = twists - previous
         step = self.accel_max * self.period
         norm = np.hypot(change[:, 0], change[:, 1])
@@ -154,6 +170,5 @@ class MultiObjectController:
         turn = step / self.cells.reach
         change[:, 2] = np.clip(change[:, 2], -turn, turn)
         limited = previous + change
-        order = np.argsort(wanted)
-        self._last = (wanted[order], limited[order])
+        self._last = (wanted, limited)
         return limited

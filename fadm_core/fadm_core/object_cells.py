@@ -64,6 +64,10 @@ class Claim:
     index: NDArray[np.intp]
     claimed: NDArray[np.bool_]
 
+    def rows(self, objects: NDArray[np.intp]) -> Claim:
+        """The claim of the objects `objects` (indices) alone."""
+        return Claim(self.index[objects], self.claimed[objects])
+
 
 @dataclass(frozen=True)
 class MappedCells:
@@ -103,6 +107,13 @@ class ObjectCells:
         offsets = np.einsum("ij,ij->i", self._normals, corners)
         self._grown = offsets + claim_margin * np.hypot(self._normals[:, 0], self._normals[:, 1])
         self.reach = float(np.max(np.hypot(corners[:, 0], corners[:, 1])))
+        # How far from the centre a claimed cell can be (m): the grown footprint's furthest corner,
+        # where each two neighbouring grown edges meet.
+        grown_corners = [
+            np.linalg.solve(np.array([self._normals[k - 1], self._normals[k]]), self._grown[[k - 1, k]])
+            for k in range(corners.shape[0])
+        ]
+        self.claim_radius = float(max(np.hypot(*corner) for corner in grown_corners))
         half = math.ceil((self.reach + claim_margin) / self.grid.pitch)
         span = np.arange(-half, half + 1)
         self._d_col = np.repeat(span, span.size)

@@ -67,6 +67,24 @@ def test_desaturation_per_object_dead_cells_and_stopped_objects() -> None:
     assert np.all(stopped.commands.wheel_rate[stopped.owner == 0] == 0.0)
 
 
+def test_claimed_cells_lie_within_the_claim_radius_and_only_cells_decide_the_desaturation() -> None:
+    control = controller(max_wheel_speed=0.5)
+    cells = control.cells
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(-0.9, 0.9, (50, 2)), rng.uniform(-np.pi, np.pi, 50)])
+    claim = cells.claim(poses)
+    distance = np.hypot(LAYOUT.x[claim.index] - poses[:, :1], LAYOUT.y[claim.index] - poses[:, 1:2])
+    assert np.all(distance[claim.claimed] <= cells.claim_radius)
+    assert cells.claim_radius == pytest.approx(np.hypot(0.21, 0.21))  # the corner grown by 0.01 both ways
+    # A turn on the spot between four cells 0.106 m from the centre: the bound (the yaw rate times
+    # the claim radius) passes the 0.5 m/s limit at 3 rad/s, the cells only at 4.7 rad/s.
+    centre = np.array([[0.0, 0.0, 0.0]])
+    turn = control.plan(centre, np.array([[0.0, 0.0, 1.0]]), np.array([True]))
+    assert turn[0] == pytest.approx([0.0, 0.0, 3.0])
+    faster = control.plan(centre, np.array([[0.0, 0.0, 2.5]]), np.array([True]))
+    assert faster[0, 2] * np.hypot(0.075, 0.075) == pytest.approx(0.5)
+
+
 def test_overlapping_objects_stop_their_shared_cells_and_count_them() -> None:
     poses = np.array([[0.0, 0.0, 0.0], [0.25, 0.0, 0.0]])
     decision = controller().update(poses, poses + np.array([0.1, 0.0, 0.0]), np.array([True, True]))
@@ -130,7 +148,7 @@ def test_a_driver_mapping_its_own_cells_from_per_object_motions_commands_what_th
     steer = np.linspace(-1.0, 1.0, LAYOUT.count)
     for cycle in range(3):
         expected = central.update(poses, goals, moving, steer, ids=[1, 2, 3])
-        twists, _ = planner.plan(poses, goals, moving, ids=[1, 2, 3])
+        twists = planner.plan(poses, goals, moving, ids=[1, 2, 3])
         mapped = driver.setpoints(poses, twists, moving, steer)
         assert np.array_equal(twists, expected.twists)
         assert np.array_equal(mapped.commands.steer_angle, expected.commands.steer_angle)
@@ -144,6 +162,6 @@ def test_a_corner_of_the_route_is_approached_faster_than_the_last_goal_and_still
     poses = np.array([[0.0, 0.0, 0.0], [0.0, 0.6, 0.0]])
     goals = poses + np.array([0.05, 0.0, 0.0])
     control = controller(waypoint_gain=4.0, brake_accel=1.75)
-    twists, _ = control.plan(poses, goals, np.array([True, True]), waypoints=np.array([True, False]))
+    twists = control.plan(poses, goals, np.array([True, True]), waypoints=np.array([True, False]))
     assert twists[1, 0] == pytest.approx(GAINS.k1 * 0.05)  # the law's own speed at the last goal
     assert twists[0, 0] == pytest.approx(min(4.0 * GAINS.k1 * 0.05, np.sqrt(2.0 * 1.75 * 0.05)))
