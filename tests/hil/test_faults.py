@@ -46,7 +46,9 @@ def stopped_by_the_watchdogs(rig: Rig, since: float) -> tuple[float, float, floa
     """Wait for the boards' watchdogs to stop every wheel after `since` (wall time, s): when they
     stood still (ground truth), the peak rate (rad/s) they stopped from, and the bound that stop
     had to meet: the watchdog, the ramp from that peak, JITTER and any time the host stood still."""
-    stopped = rig.wait_stopped(since, "the boards' watchdogs stopping every wheel", rig.truth)
+    # Looked for once every watchdog must have tripped: until then a board keeps its last command,
+    # and wheels that happened to be at rest at `since` may still spin up under it.
+    stopped = rig.wait_stopped(since + WATCHDOG, "the boards' watchdogs stopping every wheel", rig.truth)
     peak = rig.peak_wheel_rate(since, stopped, rig.truth)
     return stopped, peak, WATCHDOG + stop_time(peak) + JITTER + rig.frozen(since, stopped)
 
