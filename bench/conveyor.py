@@ -6,6 +6,9 @@ slots (at most the table's count below), each bound for the east edge, and one c
 - controller: the whole control cycle when the cells are commanded per object (`objects/motions`):
   the poses in, traffic (destinations to goals), each object's law (`MultiObjectController.plan`),
   the placed objects; of that, traffic alone (`fadm_control.traffic`);
+- alone: the same control cycles (the same poses) run again one after the other, as the
+  controller's own process (`conveyor_controller`) runs them, without the physics between two
+  cycles evicting the controller's data from the caches;
 - map: the motions to every cell's setpoints (`fadm_core.object_cells`), what one driver of
   the whole table (or the sim) computes; with several drivers, each maps only its own cells.
 The centralised controller (per-cell setpoints) does controller + map. Also timed: physics, one step
@@ -34,6 +37,7 @@ import numpy as np
 from rclpy.serialization import serialize_message
 
 from fadm_control.conveyor_control import ConveyorControl
+from fadm_control.traffic import Pose
 from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.messages import seconds_to_stamp
 from fadm_core.object_messages import motions_to_msg
@@ -51,7 +55,11 @@ def _stats(name: str, values: list[float]) -> dict[str, float]:
     }
 
 
-def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
+def _scenario(
+    side: int, objects: int, seed: int
+) -> tuple[ConveyorSetup, ConveyorControl, dict[int, Pose], np.random.Generator]:
+    """The table of `side` x `side` cells with up to `objects` parcels on random slots, each bound
+    for the east edge, the same for the same arguments; and the random generator it was drawn from."""
     setup = ConveyorSetup(rows=side, cols=side, in_feeds=1, out_feeds=3)
     control = ConveyorControl(setup)
     grid = control.grid
@@ -66,17 +74,25 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
         x, y = grid.centre(slot)
         poses[ident] = (x + rng.normal(0, 0.002), y + rng.normal(0, 0.002), rng.normal(0, 0.01))
         assert control.add(ident, poses[ident], (*grid.centre((grid.cols - 1, slot[1])), 0.0)) is None
+    return setup, control, poses, rng
+
+
+def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
+    setup, control, poses, rng = _scenario(side, objects, seed)
+    objects = len(poses)
     idents = sorted(poses)
     cells = control.controller.cells
     table = ConveyorTable(setup, np.zeros(setup.layout.count, dtype=bool))
     for ident in idents:
         table.physics.spawn(ident, poses[ident])
+    seen: list[dict[int, Pose]] = []
     traffic_ms, controller_ms, map_ms, physics_ms, sim_ms = [], [], [], [], []
     motion_bytes = 0
     for k in range(cycles):
         true = np.array([table.physics.bodies[i].pose for i in idents])
         noisy = true + rng.normal(0.0, 0.0003, true.shape)
-        cycle = control.cycle(k * 0.01, {i: tuple(noisy[n]) for n, i in enumerate(idents)}, map_cells=False)
+        seen.append({i: (noisy[n, 0], noisy[n, 1], noisy[n, 2]) for n, i in enumerate(idents)})
+        cycle = control.cycle(k * 0.01, seen[-1], map_cells=False)
         begin = time.perf_counter()
         mapped = cells.setpoints(cycle.poses, cycle.twists, cycle.moving, table.actuators.steer_angle)
         mapped_at = time.perf_counter()
@@ -93,11 +109,16 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
         motion_bytes = len(serialize_message(motions))
     cell_bytes = JointStateWire(setup.layout.joint_names).size - 8 * setup.layout.count  # no effort
     central = [c + m for c, m in zip(controller_ms, map_ms, strict=True)]
+    # The same cycles again, on their own: as in the controller's node, with no physics between
+    # two cycles to take the caches.
+    _, alone, _, _ = _scenario(side, objects, seed)
+    alone_ms = [alone.cycle(k * 0.01, at, map_cells=False).cycle_ms for k, at in enumerate(seen)]
     return {
         "cells": setup.layout.count,
         "objects": objects,
         **_stats("traffic", traffic_ms),
         **_stats("controller", controller_ms),
+        **_stats("alone", alone_ms),
         **_stats("map", map_ms),
         **_stats("centralised", central),
         **_stats("physics", physics_ms),
@@ -121,6 +142,7 @@ def main() -> int:
         "traffic_ms_p99",
         "controller_ms_median",
         "controller_ms_p99",
+        "alone_ms_p99",
         "map_ms_p99",
         "centralised_ms_p99",
         "physics_ms_median",
@@ -133,7 +155,7 @@ def main() -> int:
         print(" ".join(f"{row[c]!s:>14}" for c in columns))
     target = next((r for r in rows if r["cells"] == 4096), None)
     if target is not None:
-        for name in ("controller", "centralised"):
+        for name in ("controller", "alone", "centralised"):
             p99 = target[f"{name}_ms_p99"]
             verdict = "met" if p99 <= 1.0 else "NOT met"
             print(f"target <= 1 ms per cycle at 200 objects and 4,096 cells, {name}: p99 {p99} ms, {verdict}")
