@@ -179,6 +179,19 @@ def test_one_wheel_against_many_loses() -> None:
     assert solution.value == pytest.approx(0.8 * 1.0 * 0.2, rel=1e-12)
 
 
+def test_wheels_stuck_at_zero_under_fewer_than_half_the_load_do_not_change_the_motion() -> None:
+    # A parcel on four equally loaded wheels driven +x at 1.15 m/s: one stuck wheel only slips
+    # (the three others' friction outweighs its drag); with two stuck it no longer moves as driven.
+    points = np.array([[x, y] for x in (-0.075, 0.075) for y in (-0.075, 0.075)])
+    force = np.full(4, 2.0 * 9.81 / 4)
+    one = object_twist(points, np.zeros(2), np.zeros(4), [1.15, 1.15, 1.15, 0.0], force, 0.8, 0.8)
+    np.testing.assert_allclose(one.x, [1.15, 0.0, 0.0], atol=1e-12)
+    assert one.value == pytest.approx(0.8 * force[3] * 1.15, rel=1e-12)
+    for speeds in ([0.0, 1.15, 0.0, 1.15], [1.15, 0.0, 0.0, 1.15]):  # stuck on one side, or diagonally
+        two = object_twist(points, np.zeros(2), np.zeros(4), speeds, force, 0.8, 0.8)
+        assert np.abs(two.x - [1.15, 0.0, 0.0]).max() > 0.5
+
+
 def test_degenerate_inputs_give_the_same_answer_every_time() -> None:
     rng = np.random.default_rng(11)
     for _ in range(100):
