@@ -6,9 +6,9 @@ slots (at most the table's count below), each bound for the east edge, and one c
 - controller: the whole control cycle when the cells are commanded per object (`objects/motions`):
   the poses in, traffic (destinations to goals), each object's law (`MultiObjectController.plan`),
   the placed objects; of that, traffic alone (`fadm_control.traffic`);
-- alone: the same control cycles (the same poses) run again one after the other, as the
-  controller's own process (`conveyor_controller`) runs them, without the physics between two
-  cycles evicting the controller's data from the caches;
+- alone: the same control cycles (the same poses) run again, one per period (10 ms) and idle in
+  between, as the controller's own process (`conveyor_controller`) runs them: without the
+  physics between two cycles evicting the controller's data from the caches;
 - map: the motions to every cell's setpoints (`fadm_core.object_cells`), what one driver of
   the whole table (or the sim) computes; with several drivers, each maps only its own cells.
 The centralised controller (per-cell setpoints) does controller + map. Also timed: physics, one step
@@ -28,6 +28,7 @@ Bytes per cycle, two ways of commanding the cells (CDR, as published):
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import time
 from pathlib import Path
@@ -109,10 +110,18 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
         motion_bytes = len(serialize_message(motions))
     cell_bytes = JointStateWire(setup.layout.joint_names).size - 8 * setup.layout.count  # no effort
     central = [c + m for c, m in zip(controller_ms, map_ms, strict=True)]
-    # The same cycles again, on their own: as in the controller's node, with no physics between
-    # two cycles to take the caches.
+    # The same cycles again, on their own, one per period and idle in between, as the controller's
+    # node runs them: no physics between two cycles to take the caches.
     _, alone, _, _ = _scenario(side, objects, seed)
-    alone_ms = [alone.cycle(k * 0.01, at, map_cells=False).cycle_ms for k, at in enumerate(seen)]
+    gc.collect()
+    gc.freeze()  # as `fadm_core.node_runtime` does once the node is built
+    alone_ms = []
+    tick = time.perf_counter()
+    for k, at in enumerate(seen):
+        alone_ms.append(alone.cycle(k * 0.01, at, map_cells=False).cycle_ms)
+        tick += setup.period
+        time.sleep(max(0.0, tick - time.perf_counter()))
+    gc.unfreeze()
     return {
         "cells": setup.layout.count,
         "objects": objects,
