@@ -18,7 +18,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fadm_control.multi_controller import MultiDecision, MultiObjectController
-from fadm_control.traffic import Pose, Slot, SlotGrid, Traffic, blocked_slots, pose_rows, slot_grid
+from fadm_control.traffic import (
+    Pose,
+    Slot,
+    SlotGrid,
+    Traffic,
+    blocked_slots,
+    pose_rows,
+    slot_grid,
+    slots_near,
+)
 from fadm_core.arrays import FloatArray
 from fadm_core.config import Law
 from fadm_core.conveyor_setup import ConveyorSetup
@@ -165,18 +174,27 @@ class ConveyorControl:
         self.stuck = StuckWheels(layout.count)
         self.known: dict[int, _Known] = {}
         self.unannounced: dict[int, Pose] = {}
-        self.set_dead(np.zeros(layout.count, dtype=bool) if self.dead is None else self.dead)
+        self._blocked: set[Slot] = set()  # every blocked slot, the in-feeds' too
+        given, self.dead = self.dead, None
+        self.set_dead(np.zeros(layout.count, dtype=bool) if given is None else given)
 
     def set_dead(self, dead: NDArray[np.bool_]) -> None:
         """Cells whose wheel is stuck: never commanded, and slots where too many of a parcel's
         cells are dead are blocked for routes but for the in-feeds (parcels arrive there
         regardless). An out-feed on a blocked slot is out of service: no parcel is sent there
         (`out_of_service`), and none passes, as a parcel pinned there would close its lane."""
-        self.dead = np.asarray(dead, dtype=bool).copy()
-        self.controller.set_dead(self.dead)
+        dead = np.asarray(dead, dtype=bool).copy()
+        # Only the slots round the cells that changed are looked at again: with learnt dead cells
+        # this runs within a control cycle.
+        changed = dead if self.dead is None else dead ^ self.dead
+        self.dead = dead
+        self.controller.set_dead(dead)
         s = self.setup
-        blocked = blocked_slots(self.grid, self.cells, self.dead, s.parcel.vertices, s.max_dead_share)
-        self.traffic.blocked = blocked - set(self.in_slots)
+        again = slots_near(self.grid, self.cells[changed])
+        self._blocked = self._blocked - again | blocked_slots(
+            self.grid, self.cells, dead, s.parcel.vertices, s.max_dead_share, s.pitch / 4, again
+        )
+        self.traffic.blocked = self._blocked - set(self.in_slots)
 
     @property
     def out_of_service(self) -> set[Slot]:

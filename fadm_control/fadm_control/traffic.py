@@ -106,25 +106,56 @@ def slot_grid(layout: CellLayout, pitch: float, extent: float, margin: float) ->
 
 
 def blocked_slots(
-    grid: SlotGrid, cells: NDArray, dead: NDArray, vertices: NDArray, max_dead_share: float
+    grid: SlotGrid,
+    cells: NDArray,
+    dead: NDArray,
+    vertices: NDArray,
+    max_dead_share: float,
+    step: float,
+    slots: Iterable[Slot] | None = None,
 ) -> set[Slot]:
-    """Slots an object should not cross: where its footprint, centred in the slot or half a slot
-    off it along an axis (where it passes on the way in or out), has more than `max_dead_share`
-    of the cells under it dead. `cells` (n, 2) m, `dead` (n,) bool."""
+    """Slots an object should not cross: where its footprint, anywhere on the slot's two axes
+    (where it passes, in steps of at most `step` m from the centre to the slot's edges), has more
+    than `max_dead_share` of the cells under it dead. `cells` (n, 2) m, `dead` (n,) bool. Only
+    `slots` are looked at, if given (every slot otherwise)."""
     if not dead.any():
         return set()
     blocked: set[Slot] = set()
     half = grid.size / 2
-    for column in range(grid.cols):
-        for row in range(grid.rows):
-            x, y = grid.centre((column, row))
-            for dx, dy in ((0.0, 0.0), (half, 0.0), (-half, 0.0), (0.0, half), (0.0, -half)):
-                under = _inside(posed(vertices, (x + dx, y + dy, 0.0)), cells)
-                count = int(under.sum())
-                if count and int(dead[under].sum()) > max_dead_share * count:
-                    blocked.add((column, row))
-                    break
+    count = math.ceil(half / step)
+    along = np.linspace(-half, half, 2 * count + 1)
+    offsets = [(float(d), 0.0) for d in along] + [(0.0, float(d)) for d in along if d != 0.0]
+    reach = half + float(np.max(np.abs(vertices)))
+    every = ((column, row) for column in range(grid.cols) for row in range(grid.rows))
+    for slot in every if slots is None else slots:
+        x, y = grid.centre(slot)
+        near = (np.abs(cells[:, 0] - x) <= reach) & (np.abs(cells[:, 1] - y) <= reach)
+        if not dead[near].any():
+            continue
+        nearby, broken = cells[near], dead[near]
+        for dx, dy in offsets:
+            under = _inside(posed(vertices, (x + dx, y + dy, 0.0)), nearby)
+            total = int(under.sum())
+            if total and int(broken[under].sum()) > max_dead_share * total:
+                blocked.add(slot)
+                break
     return blocked
+
+
+def slots_near(grid: SlotGrid, points: NDArray) -> set[Slot]:
+    """The slots whose check in `blocked_slots` the cells at `points` ((k, 2) m) take part in:
+    each one's slot and its eight neighbours (a footprint on a slot's axes stays within them)."""
+    near: set[Slot] = set()
+    for x, y in points.tolist():
+        column = min(max(round((x - grid.x0) / grid.size), 0), grid.cols - 1)
+        row = min(max(round((y - grid.y0) / grid.size), 0), grid.rows - 1)
+        near.update(
+            (c, r)
+            for c in range(column - 1, column + 2)
+            for r in range(row - 1, row + 2)
+            if grid.inside((c, r))
+        )
+    return near
 
 
 def _inside(corners: NDArray, points: NDArray) -> NDArray[np.bool_]:

@@ -48,6 +48,16 @@ def test_learnt_dead_cells_are_never_commanded_and_block_their_slots() -> None:
     assert control.traffic.blocked == blocked
 
 
+def test_dead_cells_learnt_one_at_a_time_block_what_knowing_them_all_blocks() -> None:
+    control = ConveyorControl(SETUP)
+    dead = np.zeros(SETUP.rows * SETUP.cols, dtype=bool)
+    for cell in np.random.default_rng(4).choice(dead.size, 40, replace=False):
+        dead[cell] = True
+        control.set_dead(dead)
+        assert control.traffic.blocked == ConveyorControl(SETUP, dead).traffic.blocked
+    assert control.traffic.blocked
+
+
 def test_objects_states_from_announced_to_placed_and_lost_and_unannounced() -> None:
     control = ConveyorControl(SETUP)
     start = (*control.grid.centre(control.in_slots[0]), 0.0)

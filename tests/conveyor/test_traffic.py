@@ -99,7 +99,7 @@ def test_dead_cells_block_slots_and_routes_go_round() -> None:
     dead = np.zeros(LAYOUT.count, dtype=bool)
     x, y = grid.centre((1, 0))
     dead[np.argsort(np.hypot(cells[:, 0] - x, cells[:, 1] - y))[:4]] = True
-    blocked = blocked_slots(grid, cells, dead, SQUARE, 0.34)
+    blocked = blocked_slots(grid, cells, dead, SQUARE, 0.34, 0.15 / 4)
     assert (1, 0) in blocked
     world = Traffic(grid, SQUARE, PITCH + MARGIN, 0.01, blocked=blocked)
     assert "blocked" in str(world.add(1, at(grid, 0, 1), at(grid, 1, 0)))
@@ -107,6 +107,19 @@ def test_dead_cells_block_slots_and_routes_go_round() -> None:
     assert (1, 0) not in world.objects[1].route
     delivered, _ = drive(world, {1: at(grid, 0, 0)}, 10.0)
     assert delivered == {1}
+
+
+def test_a_slot_is_blocked_where_a_parcel_passing_through_it_rides_on_too_many_dead_cells() -> None:
+    # Three dead cells: half of those under the footprint a quarter of a slot east of the centre
+    # of slot (2, 1), at most a third at its centre and its edges.
+    grid = slot_grid(LAYOUT, PITCH, SIDE, MARGIN)
+    cells = np.column_stack([LAYOUT.x, LAYOUT.y])
+    x, y = grid.centre((2, 1))
+    dead = np.zeros(LAYOUT.count, dtype=bool)
+    for dx, dy in ((0.06, -0.12), (0.21, -0.12), (0.06, 0.03)):
+        dead[np.argmin(np.hypot(cells[:, 0] - x - dx, cells[:, 1] - y - dy))] = True
+    assert blocked_slots(grid, cells, dead, SQUARE, 0.4, grid.size / 2) == set()  # centre and edges only
+    assert (2, 1) in blocked_slots(grid, cells, dead, SQUARE, 0.4, PITCH / 4)
 
 
 def test_unannounced_and_lost_objects_are_kept_clear_of() -> None:
