@@ -174,27 +174,23 @@ class ConveyorControl:
         self.stuck = StuckWheels(layout.count)
         self.known: dict[int, _Known] = {}
         self.unannounced: dict[int, Pose] = {}
-        self._blocked: set[Slot] = set()  # every blocked slot, the in-feeds' too
-        given, self.dead = self.dead, None
-        self.set_dead(np.zeros(layout.count, dtype=bool) if given is None else given)
+        self.set_dead(np.zeros(layout.count, dtype=bool) if self.dead is None else self.dead)
 
     def set_dead(self, dead: NDArray[np.bool_]) -> None:
         """Cells whose wheel is stuck: never commanded, and slots where too many of a parcel's
         cells are dead are blocked for routes but for the in-feeds (parcels arrive there
         regardless). An out-feed on a blocked slot is out of service: no parcel is sent there
         (`out_of_service`), and none passes, as a parcel pinned there would close its lane."""
-        dead = np.asarray(dead, dtype=bool).copy()
-        # Only the slots round the cells that changed are looked at again: with learnt dead cells
-        # this runs within a control cycle.
-        changed = dead if self.dead is None else dead ^ self.dead
-        self.dead = dead
-        self.controller.set_dead(dead)
+        self.dead = np.asarray(dead, dtype=bool).copy()
+        # Only the slots round the cells the controller did not know dead yet are looked at again:
+        # with learnt dead cells this runs within a control cycle.
+        again = slots_near(self.grid, self.cells[self.dead ^ self.controller.cells.dead])
+        self.controller.set_dead(self.dead)
         s = self.setup
-        again = slots_near(self.grid, self.cells[changed])
-        self._blocked = self._blocked - again | blocked_slots(
-            self.grid, self.cells, dead, s.parcel.vertices, s.max_dead_share, s.pitch / 4, again
+        blocked = blocked_slots(
+            self.grid, self.cells, self.dead, s.parcel.vertices, s.max_dead_share, s.pitch / 4, again
         )
-        self.traffic.blocked = self._blocked - set(self.in_slots)
+        self.traffic.blocked = (self.traffic.blocked - again | blocked) - set(self.in_slots)
 
     @property
     def out_of_service(self) -> set[Slot]:

@@ -66,8 +66,16 @@ class SlotGrid:
 
     def slot_of(self, x: float, y: float) -> Slot | None:
         """The slot containing (x, y) (m), or None off the slots."""
-        slot = (round((x - self.x0) / self.size), round((y - self.y0) / self.size))
+        slot = self._rounded(x, y)
         return slot if self.inside(slot) else None
+
+    def nearest(self, x: float, y: float) -> Slot:
+        """The slot containing (x, y) (m), or the nearest one off the slots."""
+        column, row = self._rounded(x, y)
+        return min(max(column, 0), self.cols - 1), min(max(row, 0), self.rows - 1)
+
+    def _rounded(self, x: float, y: float) -> Slot:
+        return round((x - self.x0) / self.size), round((y - self.y0) / self.size)
 
     def overlapping(self, corners: NDArray) -> list[Slot]:
         """The slots the bounding box of `corners` ((k, 2), m) overlaps, clipped to the grid."""
@@ -147,8 +155,7 @@ def slots_near(grid: SlotGrid, points: NDArray) -> set[Slot]:
     each one's slot and its eight neighbours (a footprint on a slot's axes stays within them)."""
     near: set[Slot] = set()
     for x, y in points.tolist():
-        column = min(max(round((x - grid.x0) / grid.size), 0), grid.cols - 1)
-        row = min(max(round((y - grid.y0) / grid.size), 0), grid.rows - 1)
+        column, row = grid.nearest(x, y)
         near.update(
             (c, r)
             for c in range(column - 1, column + 2)
