@@ -9,21 +9,35 @@ under two objects, and each object is the single object of the paper on cells of
 
 Routes run on one-way lanes: along rows only east (+x); along column i only north (+y) for even
 i and south for odd i. The slot graph is then acyclic: an east move raises the column, and
-within a column every move goes the same way. Reservations grow at the front of a route, one
-slot at a time, at most `lookahead` slots past the one the object has reached, and are given
-to the object that asked first (then the lower id). A slot is released once the grown
-footprint has left it.
+within a column every move goes the same way. Of the shortest routes, an object takes the one
+through the fewest slots that other objects' routes still run through. Reservations grow at the
+front of a route, one slot at a time, at most `lookahead` slots past the one the object has
+reached, and are given to the object that asked first (then the lower id). A slot is released
+once the grown footprint has left it.
 
-No deadlock: an object waits only for the holder of the next slot of its route. That slot lies
-after the waiter's front slot in the acyclic order, and the holder's front is at or after it,
-so along a chain of waiting objects the front slots strictly rise: the chain cannot close
-into a cycle, and it ends at an object that is not waiting. That one is driving towards a
+Trailing: a slot whose holder has reached its centre and goes on straight through it may be
+held with it by the next object of the lane, entering it the same way. That one trails it: its
+goal stays one slot (S) behind the holder's pose along the lane, so their centres stay S apart
+along it and the grown footprints do not overlap (the holder moves only on along the lane, or
+off it sideways); it takes no free slot until the holder has freed the slots they share (the
+holder may need the next one), and it has them alone as the holder frees them.
+
+No deadlock: an object waits only for the holder of the next slot of its route, or for the
+object it trails. The next slot lies after the waiter's front slot in the acyclic order, and
+the holder's front is at or after it: the front rises strictly. A trailed object's front is at
+or after the trailer's; where it is the same slot, the trailed object holds it and so does not
+trail there, and its own wait raises the front strictly. So along a chain of waiting objects
+the front slots rise, strictly at least every second step: the chain cannot close into a
+cycle, and it ends at an object that is not waiting. That one is driving towards a
 reserved slot (the law converges, so it reaches it), or it has reached its destination, where
 an out-feed removes it. Either way it moves on and releases a slot, and the first to ask for
 that slot gets it; by induction along the acyclic order every object reaches its destination.
 Objects that never move (an unannounced one, a lost one, one parked at a goal that is no
 out-feed) hold their slots for good; a route meeting them is planned again around them, and an
-object that still waits longer than `stall_limit` s is reported as stalled (`deadlocks`).
+object that still waits longer than `stall_limit` s is reported as stalled (`deadlocks`). One
+that trails an object that stops moving (lost, stuck) gives back the shared slots its grown
+footprint does not reach into and is routed round it; where it already reaches into them, it
+waits, and is reported if it waits that long.
 
 No rclpy here.
 """
@@ -189,6 +203,7 @@ class Tracked:
     stuck: bool = False  # no progress for stuck_after s: it holds its slots like an object that never moves
     lost: bool = False  # no pose: it holds its slots and gets no goal
     static: set[Slot] = field(default_factory=set)  # slots held by an object that is not routed
+    lead: int | None = None  # the object whose slots at the front it trails (held with it), if any
     routed: bool = field(init=False)  # it has a route: a static object never gets one
 
     def __post_init__(self) -> None:
@@ -237,9 +252,13 @@ class Traffic:
         self.stuck_after = stuck_after
         self.objects: dict[int, Tracked] = {}
         self.holder: dict[Slot, int] = {}
+        # Slots held with their holder by the object trailing it: it has them once the holder frees them.
+        self.trailer: dict[Slot, int] = {}
         # The holder of every slot by its index (column * rows + row), -1 for none: `holder` in an
         # array, kept in step by _take and _free.
         self._held_by = np.full(grid.cols * grid.rows, -1, dtype=np.int64)
+        columns, rows = np.divmod(np.arange(grid.cols * grid.rows), grid.rows)
+        self._centres = np.column_stack([grid.x0 + columns * grid.size, grid.y0 + rows * grid.size])
         self._rows = _Rows()
         self.deadlocks = 0  # objects that waited longer than stall_limit (each counted once)
         self.conflicts = 0  # unannounced objects seen in slots reserved for another
@@ -338,11 +357,15 @@ class Traffic:
         if self.objects.pop(ident).routed:
             self._rows.delete(ident)
         self._stalled.discard(ident)
+        for slot in [s for s, trailer in self.trailer.items() if trailer == ident]:
+            del self.trailer[slot]
         for slot in [s for s, holder in self.holder.items() if holder == ident]:
             self._free(slot)
 
     def held(self, ident: int) -> list[Slot]:
-        return [s for s, holder in self.holder.items() if holder == ident]
+        """The slots `ident` holds, alone or trailing their holder."""
+        alone = [s for s, holder in self.holder.items() if holder == ident]
+        return alone + [s for s, trailer in self.trailer.items() if trailer == ident]
 
     def arrived(self, ident: int) -> bool:
         """Whether `ident` has reached the last slot of its route (its goal is the destination)."""
@@ -354,8 +377,18 @@ class Traffic:
         self._held_by[self._index(slot)] = ident
 
     def _free(self, slot: Slot) -> None:
-        del self.holder[slot]
-        self._held_by[self._index(slot)] = -1
+        """`slot`'s holder has left it: it is free, or its trailer's alone."""
+        trailer = self.trailer.pop(slot, None)
+        if trailer is None:
+            del self.holder[slot]
+            self._held_by[self._index(slot)] = -1
+            return
+        self._take(slot, trailer)
+        tracked = self.objects[trailer]
+        if tracked.route[tracked.front] == slot:
+            # Its trailed slots are the last of its route it holds, freed in the order they were held.
+            tracked.lead = None
+            self._refresh(self._rows.ids_list.index(trailer))
 
     def _index(self, slot: Slot) -> int:
         return slot[0] * self.grid.rows + slot[1]
@@ -410,10 +443,59 @@ class Traffic:
             pose_x, pose_y, pose_yaw = at[k].tolist()
             self._advance(rows.tracked[k], (pose_x, pose_y, pose_yaw))
             self._refresh(k)
+        self._hold_back(at)
         self._watch(now, at, present)
         turned = np.abs(wrap_angle(at[:, 2] - rows.final_yaw)) > self.max_yaw_error
         rows.turned = np.where(present, turned, rows.turned)
-        self._grant(now)
+        self._grant(now, at)
+        self._hold_back(at)
+
+    def _hold_back(self, at: FloatArray) -> None:
+        """The goals (`goals`): each object's run goal, but for an object trailing another no
+        further along their lane than one slot behind where the other was last seen (`at`: the
+        rows' poses). The other moves only on along the lane or off it sideways, so the two grown
+        footprints never overlap; one whose trailed object will not move (lost, stuck) gives the
+        trailed slots its own grown footprint does not reach back."""
+        rows = self._rows
+        rows.goal = rows.run_goal.copy()
+        trailing = (rows.lead >= 0).nonzero()[0]
+        if not trailing.size:
+            return
+        leader = self._row_index(rows.lead[trailing])
+        for k in trailing[rows.lost[leader] | rows.stuck[leader]].tolist():
+            self._untrail(k, at[k])
+        step = rows.lead_step[trailing]
+        seen = (at[leader, :2] * step).sum(axis=1)
+        rows.lead_along[trailing] = np.where(np.isnan(seen), rows.lead_along[trailing], seen)
+        limit = rows.lead_along[trailing] - self.grid.size
+        over = np.maximum((rows.run_goal[trailing, :2] * step).sum(axis=1) - limit, 0.0)
+        rows.goal[trailing, :2] = rows.run_goal[trailing, :2] - over[:, None] * step
+
+    def _untrail(self, k: int, pose: FloatArray) -> None:
+        """Row `k`'s object gives back the slots it trails that its grown footprint at `pose` does
+        not reach into (its trailed object will not move on: traffic routes it round)."""
+        tracked = self._rows.tracked[k]
+        if np.isnan(pose[0]):
+            return
+        x, y, yaw = pose.tolist()
+        touched = set(self.grid.overlapping(self._grown_corners((x, y, yaw))))
+        route = tracked.route
+        while (
+            tracked.front > tracked.reached
+            and self.trailer.get(route[tracked.front]) == tracked.ident
+            and route[tracked.front] not in touched
+        ):
+            del self.trailer[route[tracked.front]]
+            tracked.front -= 1
+        if self.trailer.get(route[tracked.front]) != tracked.ident:
+            tracked.lead = None
+        self._refresh(k)
+
+    def _row_index(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The rows of the routed objects `ids` (an id of none: some row, to be checked)."""
+        ids_of = self._rows.ids
+        order = np.argsort(ids_of)
+        return order[np.minimum(np.searchsorted(ids_of, ids, sorter=order), ids_of.size - 1)]
 
     def _advance(self, tracked: Tracked, pose: Pose) -> None:
         """Mark the slots of the straight run ahead that `pose` has reached; release those behind."""
@@ -452,12 +534,16 @@ class Traffic:
             rows.tracked[k].stuck = bool(stuck[k])
         rows.stuck = stuck
 
-    def _grant(self, now: float) -> None:
-        """Give free next slots to the objects asking for them, first asked first served.
+    def _grant(self, now: float, at: FloatArray) -> None:
+        """Give free next slots to the objects asking for them, first asked first served; a slot
+        held by one that has reached its centre (`at`: the rows' poses) and goes on straight
+        through it, the way the asking object would enter it, is held with it: the asking object
+        trails it (`_hold_back`) until it frees the slot.
 
         An object whose next slot is held by one that will move on (routed, seen, not stuck, and
-        not about to park at a destination that is no out-feed) can only wait: it is not gone
-        through one by one, as neither a grant nor a route around can come of it this cycle."""
+        not about to park at a destination that is no out-feed) and that it cannot trail can only
+        wait: it is not gone through one by one, as neither a grant nor a route around can come of
+        it this cycle."""
         rows = self._rows
         done = rows.front == rows.last
         for k in (done & ~np.isnan(rows.waiting_since)).nonzero()[0].tolist():
@@ -470,9 +556,13 @@ class Traffic:
             return
         holder = self._held_by[rows.wanted[ask]]
         moving_on = ~rows.lost & ~rows.stuck & (rows.out_feed | (rows.front < rows.last - 1))
-        order = np.argsort(rows.ids)
-        row = order[np.minimum(np.searchsorted(rows.ids, holder, sorter=order), rows.ids.size - 1)]
+        row = self._row_index(holder)
         waits = (holder >= 0) & (rows.ids[row] == holder) & moving_on[row]
+        step = rows.wanted_step[ask]
+        past = (at[row, :2] * step).sum(axis=1) >= (self._centres[rows.wanted[ask]] * step).sum(axis=1)
+        may_trail = waits & past & ((rows.lead[ask] < 0) | (rows.lead[ask] == holder))
+        trail = set(ask[may_trail].tolist())
+        waits &= ~may_trail
         for k in ask[waits].tolist():
             if now - rows.waiting_since[k] > self.stall_limit and rows.ids_list[k] not in self._stalled:
                 self._stalled.add(rows.ids_list[k])
@@ -482,8 +572,16 @@ class Traffic:
             tracked = rows.tracked[k]
             wanted = tracked.route[tracked.front + 1]
             holder_of = self.holder.get(wanted)
-            if holder_of is None and wanted not in self.blocked:
-                self._take(wanted, tracked.ident)
+            # An object trailing another takes no free slot: the one trailed may need it next.
+            free = holder_of is None and wanted not in self.blocked and tracked.lead is None
+            if free or (k in trail and holder_of is not None and self._may_trail(tracked, wanted, holder_of)):
+                if free:
+                    self._take(wanted, tracked.ident)
+                else:
+                    self.trailer[wanted] = tracked.ident
+                    tracked.lead = holder_of
+                    leader = self._row_index(np.array([holder_of]))[0]
+                    rows.lead_along[k] = float(at[leader, :2] @ rows.wanted_step[k])
                 tracked.front += 1
                 self._set_waiting(k, None)
                 self._stalled.discard(tracked.ident)
@@ -496,6 +594,16 @@ class Traffic:
             if now - tracked.waiting_since > self.stall_limit and tracked.ident not in self._stalled:
                 self._stalled.add(tracked.ident)
                 self.deadlocks += 1
+
+    def _may_trail(self, tracked: Tracked, wanted: Slot, holder: int) -> bool:
+        """Whether `tracked` may hold `wanted` with `holder`, which has reached its centre: it goes on
+        straight through it the way `tracked` would enter it, and no other object trails it there."""
+        if wanted in self.trailer:
+            return False
+        route = self.objects[holder].route
+        index = route.index(wanted)
+        entry = _step(tracked.route[tracked.front], wanted)
+        return index + 1 < len(route) and _step(wanted, route[index + 1]) == entry
 
     def _set_waiting(self, k: int, since: float | None) -> None:
         self._rows.tracked[k].waiting_since = since
@@ -511,7 +619,13 @@ class Traffic:
         else:
             ahead, step = (math.nan, math.nan), (0, 0)
         behind = grid.centre(route[tracked.rear]) if tracked.rear < tracked.reached else (math.nan, math.nan)
-        wanted = self._index(route[tracked.front + 1]) if tracked.front < last else 0
+        wanted, wanted_step = 0, (0, 0)
+        if tracked.front < last:
+            wanted = self._index(route[tracked.front + 1])
+            wanted_step = _step(route[tracked.front], route[tracked.front + 1])
+        lead, lead_step = -1, (0, 0)
+        if tracked.lead is not None:
+            lead, lead_step = tracked.lead, _step(route[tracked.front - 1], route[tracked.front])
         return _Row(
             tracked.reached,
             tracked.front,
@@ -522,7 +636,10 @@ class Traffic:
             self._goal(tracked),
             tracked.final[2],
             wanted,
+            wanted_step,
             tracked.out_feed,
+            lead,
+            lead_step,
         )
 
     def _refresh(self, k: int) -> None:
@@ -575,20 +692,22 @@ class Traffic:
 
     def _route(self, start: Slot, goal: Slot, *, avoid_static: bool) -> list[Slot]:
         """Fewest moves from `start` to `goal` on the one-way lanes, around the blocked slots (and
-        those of objects that never move); [] when there is none."""
+        those of objects that never move); of those, the one through the fewest slots that other
+        objects' routes still run through; [] when there is none."""
         avoid = set(self.blocked)
         if avoid_static:
             avoid |= {
                 s for s, holder in self.holder.items() if holder in self.objects and self._is_static(holder)
             }
         avoid.discard(start)
-        # Ties go to the route that moves east earliest (each move 0 east, 1 along a column), even
-        # at the cost of a turn: objects leave the west column (the in-feeds') at once instead of
-        # queueing along it, and spread over the columns.
-        queue: list[tuple[int, tuple[int, ...], Slot, tuple[Slot, ...]]] = [(0, (), (0, 0), (start,))]
+        # Routes spread over the lanes: each crossing slot is held by one object at a time, so
+        # where routes share slots they wait for each other. Remaining ties go to the route that
+        # moves east earliest (each move 0 east, 1 along a column), even at the cost of a turn.
+        load = self._load()
+        queue: list[tuple[int, int, tuple[int, ...], Slot, tuple[Slot, ...]]] = [(0, 0, (), (0, 0), (start,))]
         seen: set[tuple[Slot, Slot]] = set()
         while queue:
-            moves, kinds, heading, path = heapq.heappop(queue)
+            moves, busy, kinds, heading, path = heapq.heappop(queue)
             slot = path[-1]
             if slot == goal:
                 return list(path)
@@ -599,8 +718,19 @@ class Traffic:
                 if after in avoid:
                     continue
                 step = _step(slot, after)
-                heapq.heappush(queue, (moves + 1, (*kinds, int(step[0] == 0)), step, (*path, after)))
+                heapq.heappush(
+                    queue,
+                    (moves + 1, busy + load.get(after, 0), (*kinds, int(step[0] == 0)), step, (*path, after)),
+                )
         return []
+
+    def _load(self) -> dict[Slot, int]:
+        """For every slot, how many objects' routes still run through it (from the slot each has reached)."""
+        load: dict[Slot, int] = {}
+        for other in self.objects.values():
+            for slot in other.route[other.reached :]:
+                load[slot] = load.get(slot, 0) + 1
+        return load
 
     def _grown_corners(self, pose: Pose) -> NDArray[np.float64]:
         """The footprint's bounding corners at `pose`, grown by half the gap (m)."""
@@ -635,10 +765,13 @@ class _Row:
     ahead: tuple[float, float]  # m: the centre of the next slot of its run (NaN: none held)
     step: tuple[int, int]  # the move to it
     behind: tuple[float, float]  # m: the centre of the slot it has yet to leave (NaN: none)
-    goal: Pose
+    run_goal: Pose  # its goal but for the object it trails
     final_yaw: float
     wanted: int  # the index of the slot after its front (0 at its destination)
+    wanted_step: tuple[int, int]  # the move to it
     out_feed: bool
+    lead: int  # the id of the object it trails, -1 for none
+    lead_step: tuple[int, int]  # the move into the slots it trails that object in
 
 
 class _Rows:
@@ -657,10 +790,15 @@ class _Rows:
         self.ahead = np.zeros((0, 2))
         self.step = np.zeros((0, 2))
         self.behind = np.zeros((0, 2))
-        self.goal = np.zeros((0, 3))
+        self.run_goal = np.zeros((0, 3))
+        self.goal = np.zeros((0, 3))  # run_goal, held back behind the object trailed
         self.final_yaw = np.zeros(0)
         self.wanted = np.zeros(0, dtype=np.int64)
+        self.wanted_step = np.zeros((0, 2))
         self.out_feed = np.zeros(0, dtype=bool)
+        self.lead = np.zeros(0, dtype=np.int64)
+        self.lead_step = np.zeros((0, 2))
+        self.lead_along = np.zeros(0)  # m: how far along lead_step the object trailed was last seen
         self.lost = np.zeros(0, dtype=bool)
         self.stuck = np.zeros(0, dtype=bool)
         self.turned = np.zeros(0, dtype=bool)
@@ -681,6 +819,8 @@ class _Rows:
             ("since", 0.0),
             ("closest", math.inf),
             ("watched", _NOWHERE),
+            ("goal", row.run_goal),
+            ("lead_along", math.nan),
             *_fields(row),
         ):
             array = getattr(self, name)

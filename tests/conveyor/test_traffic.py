@@ -207,3 +207,64 @@ def test_a_parcel_whose_out_feed_the_lanes_cannot_reach_goes_to_the_nearest_they
     world = traffic(out_feeds=[(1, 0)], blocked=[(1, 1)])
     assert "no route" in str(world.add(1, at(grid, 0, 1), at(grid, 1, 0)))
     assert world.diverted == 0
+
+
+def test_a_parcel_trails_the_one_ahead_in_its_lane_one_slot_behind_it() -> None:
+    """A slot whose holder has reached its centre and goes on straight through it is held with it
+    by the next in the lane, which follows one slot behind (centres S apart: the gap exactly)
+    instead of waiting for the slot to be freed; the one that turns off the lane is not trailed
+    into its corner."""
+    world = traffic(out_feeds=[(5, 0), (4, 3)])
+    grid = world.grid
+    starts = {1: (1, 0), 2: (0, 0)}
+    assert world.add(1, at(grid, 1, 0), at(grid, 4, 3)) is None  # east to column 4, then north
+    assert world.add(2, at(grid, 0, 0), at(grid, 5, 0)) is None
+    poses = {ident: at(grid, *start) for ident, start in starts.items()}
+    behind, trailed = math.inf, set()
+    for k in range(1000):
+        goals = world.update(k * 0.01, poses)
+        trailed |= set(world.trailer)
+        for ident, goal in goals.items():
+            poses[ident] = move(poses[ident], goal, 0.01)
+        if len(poses) == 2:
+            assert footprint_gap(posed(SQUARE, poses[1]), posed(SQUARE, poses[2])) >= PITCH + MARGIN - 1e-9
+            if math.isinf(behind) and poses[1][0] >= grid.centre((3, 0))[0]:
+                behind = poses[1][0] - poses[2][0]
+        for ident in [i for i in goals if world.arrived(i) and math.dist(poses[i][:2], goals[i][:2]) < 1e-9]:
+            world.remove(ident)
+            del poses[ident]
+    assert not poses and world.deadlocks == 0 and not world.holder and not world.trailer
+    assert trailed == {(1, 0), (2, 0), (3, 0)}  # not (4, 0), where object 1 turns north
+    assert behind < grid.size + 0.02  # waiting for each slot to be freed, it would be two slots
+
+
+def test_a_parcel_trailing_one_that_stops_for_good_gives_its_slots_back_and_goes_round() -> None:
+    world = traffic(out_feeds=[(5, 0)], stuck_after=1.0)
+    grid = world.grid
+    pinned = at(grid, 1, 0)
+    assert world.add(1, pinned, at(grid, 5, 0)) is None
+    assert world.add(2, at(grid, 0, 0), at(grid, 5, 0)) is None
+    poses = {1: pinned, 2: at(grid, 0, 0)}
+    world.update(0.0, poses)
+    assert world.trailer == {(1, 0): 2} and world.objects[2].lead == 1
+    delivered = False
+    for k in range(1, 2000):
+        goals = world.update(k * 0.01, poses)
+        poses[2] = move(poses[2], goals[2], 0.01)  # object 1 is pinned (dead cells under it)
+        gap = footprint_gap(posed(SQUARE, poses[1]), posed(SQUARE, poses[2]))
+        assert gap >= PITCH + MARGIN - 0.002 - 0.01 - 1e-9  # as above: a turn may cut its corner
+        if world.arrived(2) and math.dist(poses[2][:2], goals[2][:2]) < 1e-9:
+            delivered = True
+            break
+    assert delivered and world.objects[1].stuck and world.deadlocks == 0
+    assert not world.trailer and (1, 0) not in world.objects[2].route[1:]
+
+
+def test_of_the_shortest_routes_the_one_fewest_other_routes_share_is_taken() -> None:
+    world = traffic(out_feeds=[(3, 3)])
+    grid = world.grid
+    assert world.add(1, at(grid, 0, 0), at(grid, 3, 3)) is None
+    assert world.objects[1].route == [(0, 0), (1, 0), (2, 0), (2, 1), (2, 2), (2, 3), (3, 3)]
+    assert world.add(2, at(grid, 0, 1), at(grid, 3, 3)) is None
+    # East first, as object 1, it would share four slots with object 1's route; up column 0, two.
+    assert world.objects[2].route == [(0, 1), (0, 2), (0, 3), (1, 3), (2, 3), (3, 3)]
