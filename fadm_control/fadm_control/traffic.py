@@ -443,7 +443,6 @@ class Traffic:
             pose_x, pose_y, pose_yaw = at[k].tolist()
             self._advance(rows.tracked[k], (pose_x, pose_y, pose_yaw))
             self._refresh(k)
-        self._hold_back(at)
         self._watch(now, at, present)
         turned = np.abs(wrap_angle(at[:, 2] - rows.final_yaw)) > self.max_yaw_error
         rows.turned = np.where(present, turned, rows.turned)
@@ -493,9 +492,11 @@ class Traffic:
 
     def _row_index(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
         """The rows of the routed objects `ids` (an id of none: some row, to be checked)."""
-        ids_of = self._rows.ids
-        order = np.argsort(ids_of)
-        return order[np.minimum(np.searchsorted(ids_of, ids, sorter=order), ids_of.size - 1)]
+        rows = self._rows
+        if rows.order is None:
+            rows.order = np.argsort(rows.ids)
+        found = np.searchsorted(rows.ids, ids, sorter=rows.order)
+        return rows.order[np.minimum(found, rows.ids.size - 1)]
 
     def _advance(self, tracked: Tracked, pose: Pose) -> None:
         """Mark the slots of the straight run ahead that `pose` has reached; release those behind."""
@@ -514,8 +515,8 @@ class Traffic:
             tracked.rear += 1
 
     def _watch(self, now: float, at: FloatArray, present: NDArray[np.bool_]) -> None:
-        """Mark the objects that have come no closer to their goal for `stuck_after` s as stuck
-        (`at`: (m, 3) poses of the rows, those `present` seen now)."""
+        """Mark the objects that have come no closer to their goal (as given the cycle before) for
+        `stuck_after` s as stuck (`at`: (m, 3) poses of the rows, those `present` seen now)."""
         rows = self._rows
         off = at[:, :2] - rows.goal[:, :2]
         distance = np.hypot(off[:, 0], off[:, 1])
@@ -784,6 +785,7 @@ class _Rows:
         self.tracked: list[Tracked] = []
         self.ids_list: list[int] = []
         self.ids = np.zeros(0, dtype=np.int64)
+        self.order: NDArray[np.intp] | None = None  # argsort of ids, found again after rows change
         self.reached = np.zeros(0, dtype=np.int64)
         self.front = np.zeros(0, dtype=np.int64)
         self.last = np.zeros(0, dtype=np.int64)
@@ -808,6 +810,7 @@ class _Rows:
         self.watched = np.zeros((0, 3))  # ... and that goal (NaN: none yet)
 
     def append(self, tracked: Tracked, row: _Row) -> None:
+        self.order = None
         self.tracked.append(tracked)
         self.ids_list.append(tracked.ident)
         for name, value in (
@@ -828,6 +831,7 @@ class _Rows:
 
     def delete(self, ident: int) -> None:
         k = self.ids_list.index(ident)
+        self.order = None
         del self.tracked[k], self.ids_list[k]
         for name, array in list(vars(self).items()):
             if isinstance(array, np.ndarray):
