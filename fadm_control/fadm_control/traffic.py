@@ -47,8 +47,9 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from itertools import chain
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -260,6 +261,7 @@ class Traffic:
         columns, rows = np.divmod(np.arange(grid.cols * grid.rows), grid.rows)
         self._centres = np.column_stack([grid.x0 + columns * grid.size, grid.y0 + rows * grid.size])
         self._rows = _Rows()
+        self._changed: dict[int, Tracked] = {}  # objects whose rows are to be put again (`_flush`)
         self.deadlocks = 0  # objects that waited longer than stall_limit (each counted once)
         self.conflicts = 0  # unannounced objects seen in slots reserved for another
         self.diverted = 0  # objects sent to another out-feed, theirs cut off for good
@@ -356,6 +358,7 @@ class Traffic:
         """Object `ident` left the table (an out-feed took it): its slots are free."""
         if self.objects.pop(ident).routed:
             self._rows.delete(ident)
+        self._changed.pop(ident, None)
         self._stalled.discard(ident)
         for slot in [s for s, trailer in self.trailer.items() if trailer == ident]:
             del self.trailer[slot]
@@ -388,7 +391,7 @@ class Traffic:
         if tracked.route[tracked.front] == slot:
             # Its trailed slots are the last of its route it holds, freed in the order they were held.
             tracked.lead = None
-            self._refresh(self._rows.ids_list.index(trailer))
+            self._refresh(tracked)
 
     def _index(self, slot: Slot) -> int:
         return slot[0] * self.grid.rows + slot[1]
@@ -439,14 +442,17 @@ class Traffic:
         reaches = ((at[:, :2] - rows.ahead) * rows.step).sum(axis=1)
         leaves = np.abs(at[:, :2] - rows.behind).max(axis=1)
         moved = (reaches >= -self.tracking) | (leaves >= self.grid.size - self.release_slack)
+        self._flush()
         for k in moved.nonzero()[0].tolist():
             pose_x, pose_y, pose_yaw = at[k].tolist()
             self._advance(rows.tracked[k], (pose_x, pose_y, pose_yaw))
-            self._refresh(k)
+            self._refresh(rows.tracked[k])
+        self._flush()
         self._watch(now, at, present)
         turned = np.abs(wrap_angle(at[:, 2] - rows.final_yaw)) > self.max_yaw_error
         rows.turned = np.where(present, turned, rows.turned)
         self._grant(now, at)
+        self._flush()
         self._hold_back(at)
 
     def _hold_back(self, at: FloatArray) -> None:
@@ -456,19 +462,27 @@ class Traffic:
         footprints never overlap; one whose trailed object will not move (lost, stuck) gives the
         trailed slots its own grown footprint does not reach back."""
         rows = self._rows
-        rows.goal = rows.run_goal.copy()
         trailing = (rows.lead >= 0).nonzero()[0]
+        leader = self._row_index(rows.lead[trailing])
+        halted = trailing[(rows.lost | rows.stuck)[leader]]
+        if halted.size:
+            for k in halted.tolist():
+                self._untrail(k, at[k])
+            self._flush()
+            trailing = (rows.lead >= 0).nonzero()[0]
+            leader = self._row_index(rows.lead[trailing])
+        rows.goal = rows.run_goal.copy()
         if not trailing.size:
             return
-        leader = self._row_index(rows.lead[trailing])
-        for k in trailing[rows.lost[leader] | rows.stuck[leader]].tolist():
-            self._untrail(k, at[k])
         step = rows.lead_step[trailing]
-        seen = (at[leader, :2] * step).sum(axis=1)
-        rows.lead_along[trailing] = np.where(np.isnan(seen), rows.lead_along[trailing], seen)
-        limit = rows.lead_along[trailing] - self.grid.size
-        over = np.maximum((rows.run_goal[trailing, :2] * step).sum(axis=1) - limit, 0.0)
-        rows.goal[trailing, :2] = rows.run_goal[trailing, :2] - over[:, None] * step
+        seen = np.einsum("ij,ij->i", at[leader, :2], step)
+        unseen = np.isnan(seen)
+        if unseen.any():
+            seen[unseen] = rows.lead_along[trailing[unseen]]
+        rows.lead_along[trailing] = seen
+        run = rows.run_goal[trailing, :2]
+        over = np.maximum(np.einsum("ij,ij->i", run, step) - (seen - self.grid.size), 0.0)
+        rows.goal[trailing, :2] = run - over[:, None] * step
 
     def _untrail(self, k: int, pose: FloatArray) -> None:
         """Row `k`'s object gives back the slots it trails that its grown footprint at `pose` does
@@ -488,7 +502,7 @@ class Traffic:
             tracked.front -= 1
         if self.trailer.get(route[tracked.front]) != tracked.ident:
             tracked.lead = None
-        self._refresh(k)
+        self._refresh(tracked)
 
     def _row_index(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
         """The rows of the routed objects `ids` (an id of none: some row, to be checked)."""
@@ -559,11 +573,19 @@ class Traffic:
         moving_on = ~rows.lost & ~rows.stuck & (rows.out_feed | (rows.front < rows.last - 1))
         row = self._row_index(holder)
         waits = (holder >= 0) & (rows.ids[row] == holder) & moving_on[row]
-        step = rows.wanted_step[ask]
-        past = (at[row, :2] * step).sum(axis=1) >= (self._centres[rows.wanted[ask]] * step).sum(axis=1)
-        may_trail = waits & past & ((rows.lead[ask] < 0) | (rows.lead[ask] == holder))
-        trail = set(ask[may_trail].tolist())
-        waits &= ~may_trail
+        # Of those, the ones that may trail the holder: it is past the slot's centre, and they
+        # trail no other.
+        held = waits.nonzero()[0]
+        asker, step = ask[held], rows.wanted_step[ask[held]]
+        past = (at[row[held], :2] * step).sum(axis=1) >= (self._centres[rows.wanted[asker]] * step).sum(
+            axis=1
+        )
+        lead = rows.lead[asker]
+        may = held[past & ((lead < 0) | (lead == holder[held]))]
+        trail = set(ask[may].tolist())
+        waits[may] = False
+        # An object trailing another takes no free slot (the one trailed may need it next): it waits.
+        waits |= (holder < 0) & (rows.lead[ask] >= 0)
         for k in ask[waits].tolist():
             if now - rows.waiting_since[k] > self.stall_limit and rows.ids_list[k] not in self._stalled:
                 self._stalled.add(rows.ids_list[k])
@@ -573,8 +595,7 @@ class Traffic:
             tracked = rows.tracked[k]
             wanted = tracked.route[tracked.front + 1]
             holder_of = self.holder.get(wanted)
-            # An object trailing another takes no free slot: the one trailed may need it next.
-            free = holder_of is None and wanted not in self.blocked and tracked.lead is None
+            free = holder_of is None and wanted not in self.blocked
             if free or (k in trail and holder_of is not None and self._may_trail(tracked, wanted, holder_of)):
                 if free:
                     self._take(wanted, tracked.ident)
@@ -586,11 +607,11 @@ class Traffic:
                 tracked.front += 1
                 self._set_waiting(k, None)
                 self._stalled.discard(tracked.ident)
-                self._refresh(k)
+                self._refresh(tracked)
                 continue
             if holder_of is not None and self._is_static(holder_of):
                 self._replan(tracked)
-                self._refresh(k)
+                self._refresh(tracked)
             assert tracked.waiting_since is not None
             if now - tracked.waiting_since > self.stall_limit and tracked.ident not in self._stalled:
                 self._stalled.add(tracked.ident)
@@ -643,8 +664,22 @@ class Traffic:
             lead_step,
         )
 
-    def _refresh(self, k: int) -> None:
-        self._rows.put(k, self._row_of(self._rows.tracked[k]))
+    def _refresh(self, tracked: Tracked) -> None:
+        """`tracked`'s place on its route changed: its row is put anew at the next `_flush`."""
+        self._changed[tracked.ident] = tracked
+
+    def _flush(self) -> None:
+        """Put the rows of the objects whose place changed, all at once."""
+        if not self._changed:
+            return
+        changed = list(self._changed.values())
+        self._changed.clear()
+        if len(changed) <= _ONE_BY_ONE:
+            for tracked in changed:
+                self._rows.put_one(self._rows.ids_list.index(tracked.ident), self._row_of(tracked))
+            return
+        rows = self._row_index(np.fromiter((t.ident for t in changed), np.int64, len(changed)))
+        self._rows.put(rows, [self._row_of(t) for t in changed])
 
     def _is_static(self, ident: int) -> bool:
         other = self.objects[ident]
@@ -748,6 +783,8 @@ def _step(a: Slot, b: Slot) -> Slot:
 
 
 _NOWHERE = (math.nan, math.nan, math.nan)
+# Up to this many changed rows are put one by one: one array assignment per field costs more.
+_ONE_BY_ONE = 4
 
 
 def pose_rows(poses: Iterable[Pose | None]) -> FloatArray:
@@ -756,8 +793,7 @@ def pose_rows(poses: Iterable[Pose | None]) -> FloatArray:
     return np.fromiter(flat, dtype=float).reshape(-1, 3)
 
 
-@dataclass(frozen=True)
-class _Row:
+class _Row(NamedTuple):
     """One routed object's place on its route, as `_Rows` holds it."""
 
     reached: int
@@ -824,7 +860,7 @@ class _Rows:
             ("watched", _NOWHERE),
             ("goal", row.run_goal),
             ("lead_along", math.nan),
-            *_fields(row),
+            *zip(row._fields, row, strict=True),
         ):
             array = getattr(self, name)
             setattr(self, name, np.concatenate([array, np.asarray([value], dtype=array.dtype)]))
@@ -837,10 +873,12 @@ class _Rows:
             if isinstance(array, np.ndarray):
                 setattr(self, name, np.delete(array, k, axis=0))
 
-    def put(self, k: int, row: _Row) -> None:
-        for name, value in _fields(row):
+    def put_one(self, k: int, row: _Row) -> None:
+        """Row `k` anew, from `row`."""
+        for name, value in zip(row._fields, row, strict=True):
             getattr(self, name)[k] = value
 
-
-def _fields(row: _Row) -> list[tuple[str, object]]:
-    return [(f.name, getattr(row, f.name)) for f in fields(row)]
+    def put(self, ks: NDArray[np.intp], rows: list[_Row]) -> None:
+        """The rows `ks` anew, from `rows`."""
+        for name, values in zip(_Row._fields, zip(*rows, strict=True), strict=True):
+            getattr(self, name)[ks] = values
