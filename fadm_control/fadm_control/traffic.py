@@ -577,9 +577,8 @@ class Traffic:
         # trail no other.
         held = waits.nonzero()[0]
         asker, step = ask[held], rows.wanted_step[ask[held]]
-        past = (at[row[held], :2] * step).sum(axis=1) >= (self._centres[rows.wanted[asker]] * step).sum(
-            axis=1
-        )
+        holder_along = (at[row[held], :2] * step).sum(axis=1)
+        past = holder_along >= (self._centres[rows.wanted[asker]] * step).sum(axis=1)
         lead = rows.lead[asker]
         may = held[past & ((lead < 0) | (lead == holder[held]))]
         trail = set(ask[may].tolist())
