@@ -258,8 +258,8 @@ class Traffic:
         # The holder of every slot by its index (column * rows + row), -1 for none: `holder` in an
         # array, kept in step by _take and _free.
         self._held_by = np.full(grid.cols * grid.rows, -1, dtype=np.int64)
-        columns, rows = np.divmod(np.arange(grid.cols * grid.rows), grid.rows)
-        self._centres = np.column_stack([grid.x0 + columns * grid.size, grid.y0 + rows * grid.size])
+        # Every slot's centre (m) by its index.
+        self._centres = np.array([grid.centre(divmod(k, grid.rows)) for k in range(grid.cols * grid.rows)])
         self._rows = _Rows()
         self._changed: dict[int, Tracked] = {}  # objects whose rows are to be put again (`_flush`)
         self.deadlocks = 0  # objects that waited longer than stall_limit (each counted once)
@@ -580,8 +580,10 @@ class Traffic:
         holder_along = (at[row[held], :2] * step).sum(axis=1)
         past = holder_along >= (self._centres[rows.wanted[asker]] * step).sum(axis=1)
         lead = rows.lead[asker]
-        may = held[past & ((lead < 0) | (lead == holder[held]))]
-        trail = set(ask[may].tolist())
+        trailable = past & ((lead < 0) | (lead == holder[held]))
+        may = held[trailable]
+        # How far along the lane each holder they may trail is (m), by the asking row.
+        trail = dict(zip(ask[may].tolist(), holder_along[trailable].tolist(), strict=True))
         waits[may] = False
         # An object trailing another takes no free slot (the one trailed may need it next): it waits.
         waits |= (holder < 0) & (rows.lead[ask] >= 0)
@@ -601,8 +603,7 @@ class Traffic:
                 else:
                     self.trailer[wanted] = tracked.ident
                     tracked.lead = holder_of
-                    leader = self._row_index(np.array([holder_of]))[0]
-                    rows.lead_along[k] = float(at[leader, :2] @ rows.wanted_step[k])
+                    rows.lead_along[k] = trail[k]
                 tracked.front += 1
                 self._set_waiting(k, None)
                 self._stalled.discard(tracked.ident)
