@@ -42,8 +42,11 @@ $(VENV)/.deps: requirements.in constraints.txt | $(BIN)/activate
 # found under the venv's prefix, and the venv's python3 first on PATH. wheel_includes.cmake
 # rewrites the include paths of the machine that built the wheels; no tests in them to build.
 # --cmake-args reach only the CMake packages.
+# The ros2 tools are installed first, never beside the build: their installer replaces the
+# lark-parser that rosidl_parser imports with lark (one module, two distributions), and a rosidl
+# generator that imports it mid-install fails.
 VENV_PREFIX := $(abspath $(VENV))
-$(WS)/install/.built: $(VENV)/.deps $(PACKAGE_FILES) $(INTERFACE_FILES) $(WS)/wheel_includes.cmake config/fadm.yaml
+$(WS)/install/.built: $(VENV)/.deps $(PACKAGE_FILES) $(INTERFACE_FILES) $(WS)/wheel_includes.cmake config/fadm.yaml | $(VENV)/.ros2-tools
 	cd $(WS) && PATH="$(VENV_PREFIX)/bin:$$PATH" \
 		CMAKE_PREFIX_PATH="$(VENV_PREFIX)$${CMAKE_PREFIX_PATH:+:$$CMAKE_PREFIX_PATH}" \
 		AMENT_PREFIX_PATH="$(VENV_PREFIX)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" \
@@ -92,8 +95,7 @@ test: $(VENV)/.deps
 	@mkdir -p $(WS)/log
 	@nice -n 10 $(MAKE) --no-print-directory -j 2 --output-sync=target lint typecheck > $(CHECKS_LOG) 2>&1 & \
 	checks=$$!; \
-	$(MAKE) --no-print-directory $(VENV)/.ros2-tools & tools=$$!; \
-	$(MAKE) --no-print-directory build; built=$$?; wait $$tools || built=1; smoked=1; tests=1; \
+	$(MAKE) --no-print-directory build; built=$$?; smoked=1; tests=1; \
 	if [ $$built -eq 0 ]; then \
 		nice -n 10 $(MAKE) --no-print-directory bench-smoke > $(SMOKE_LOG) 2>&1 & smoke=$$!; \
 		$(MAKE) --no-print-directory unit; tests=$$?; \
