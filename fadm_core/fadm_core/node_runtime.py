@@ -189,10 +189,13 @@ class Ending:
 
     Python runs a signal handler only between two bytecodes of the main thread, so a call into
     rclpy or the DDS layer that never returned would leave the process deaf to Ctrl-C and to
-    `ros2 launch`'s SIGTERM. The signal also reaches a thread of its own, through the interpreter's
-    wakeup fd, which sets `stop` and, if the process is still there `grace` s later, prints every
-    thread's stack to stderr and exits: with status 0 when the node had nothing left to stop (its
-    `on_shutdown` had run, or it has none: it drives nothing), 1 otherwise.
+    `ros2 launch`'s SIGTERM. The signal reaches a thread of its own instead, through the
+    interpreter's wakeup fd, which sets `stop` and, if the process is still there `grace` s later,
+    prints every thread's stack to stderr and exits: with status 0 when the node had nothing left
+    to stop (its `on_shutdown` had run, or it has none: it drives nothing), 1 otherwise.
+    The handlers in the main thread do nothing: they only take the place of the default action
+    (KeyboardInterrupt for SIGINT, death for SIGTERM). One that set `stop` itself took the event's
+    lock, and ran again inside itself when the next signal came before it returned.
     `kill -USR1 PID` prints the stacks at any time, without ending anything.
     """
 
@@ -201,7 +204,7 @@ class Ending:
         self._grace = grace
         self._safe = threading.Event()
         for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: self.stop.set())
+            signal.signal(signum, lambda *_: None)
         faulthandler.register(signal.SIGUSR1, all_threads=True)
         read_end, write_end = os.pipe()
         os.set_blocking(write_end, False)
@@ -288,7 +291,10 @@ def run(make_node: Callable[[], Node], args: Sequence[str] | None = None) -> int
             ending.stopped_safely()
             node.destroy_node()
         if rclpy.ok():
-            rclpy.shutdown()
+            # Not rclpy's uninstall of the signal handlers it did not install: that puts the
+            # default action back for a moment to read the handler in place, and a second SIGINT
+            # (`ros2 launch` forwards the Ctrl-C) landing then killed the process.
+            rclpy.shutdown(uninstall_handlers=False)
         # Stopped: what remains is the interpreter's exit, which puts back the default handlers
         # (death by signal) except where a signal is ignored. `ros2 launch` forwards the SIGINT
         # of a Ctrl-C that already reached its whole group, so a second one comes in that time.

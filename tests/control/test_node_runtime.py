@@ -17,12 +17,13 @@ import pytest
 from fadm_core.node_runtime import SHUTDOWN_GRACE
 
 # A node that reports what run() set up, from the loop that run() hands a node owning time, and
-# then ends the process as a signal would.
+# then ends the process as a signal would; and whether rclpy's signal handlers were uninstalled.
 REPORTER = textwrap.dedent(
     """
     import gc
     import sys
 
+    import rclpy
     from rclpy.node import Node
 
     from fadm_core.node_runtime import run
@@ -38,6 +39,15 @@ REPORTER = textwrap.dedent(
             stop.set()
 
 
+    uninstall = rclpy.uninstall_signal_handlers
+
+
+    def reported_uninstall():
+        print("signal handlers uninstalled", flush=True)
+        uninstall()
+
+
+    rclpy.uninstall_signal_handlers = reported_uninstall
     sys.exit(run(Reporter, sys.argv))
     """
 )
@@ -64,6 +74,15 @@ def test_every_node_spins_in_an_events_executor_with_its_start_up_objects_frozen
     assert int(lines["frozen objects"]) > 1000
 
 
+def test_rclpy_is_shut_down_without_uninstalling_signal_handlers() -> None:
+    # rclpy's uninstall reads the handler in place by putting the default action back for a
+    # moment: a second SIGINT then (`ros2 launch` forwards a Ctrl-C) killed a node mid-exit.
+    result = run_reporter()
+    assert result.returncode == 0, result.stderr
+    assert "executor EventsExecutor" in result.stdout  # the node ran, then rclpy was shut down
+    assert "signal handlers uninstalled" not in result.stdout
+
+
 def test_a_command_line_rcl_cannot_parse_is_a_configuration_error() -> None:
     result = run_reporter("--ros-args", "-p", "no_value_given")
     assert result.returncode == 2, result.stdout + result.stderr
@@ -72,8 +91,9 @@ def test_a_command_line_rcl_cannot_parse_is_a_configuration_error() -> None:
 
 
 # A node held for good in a call that takes no notice of signals: in its teardown, after its safe
-# stop (HELD=destroy), or in its loop, before it (HELD=loop); one that drives something
-# (DRIVES=yes) has an on_shutdown to send its last stop.
+# stop (HELD=destroy), or in its loop, before it (HELD=loop), or not at all (HELD=no); busy in
+# its loop until the stop otherwise. One that drives something (DRIVES=yes) has an on_shutdown
+# to send its last stop.
 HELD = textwrap.dedent(
     """
     import os
@@ -93,10 +113,13 @@ HELD = textwrap.dedent(
             print("ready", flush=True)
             if os.environ["HELD"] == "loop":
                 threading.Event().wait()
-            stop.wait()
+            while not stop.is_set():
+                sum(range(100))  # busy in Python, as the sim's loop is
 
         def destroy_node(self):
-            threading.Event().wait()
+            if os.environ["HELD"] == "destroy":
+                threading.Event().wait()
+            super().destroy_node()
 
 
     class Driving(Held):
@@ -109,8 +132,9 @@ HELD = textwrap.dedent(
 )
 
 
-def end_held(where: str, drives: bool = True) -> subprocess.CompletedProcess[str]:
-    """Start a node held `where`, send it SIGINT once it runs; its exit status and output."""
+def end_held(where: str, drives: bool = True, storm: bool = False) -> subprocess.CompletedProcess[str]:
+    """Start a node held `where`, send it SIGINT once it runs (or, with `storm`, SIGINT after SIGINT
+    until it has exited); its exit status and output."""
     env = os.environ | {
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF",
         "HELD": where,
@@ -123,6 +147,8 @@ def end_held(where: str, drives: bool = True) -> subprocess.CompletedProcess[str
         assert process.stdout is not None
         assert process.stdout.readline() == "ready\n"
         process.send_signal(signal.SIGINT)
+        while storm and process.poll() is None:
+            os.kill(process.pid, signal.SIGINT)
         try:
             stdout, stderr = process.communicate(timeout=60)
         except subprocess.TimeoutExpired:
@@ -156,3 +182,12 @@ def test_a_held_node_that_drives_nothing_ends_on_ctrl_c_with_status_0() -> None:
     result = end_held("loop", drives=False)
     assert result.returncode == 0, result.stderr
     assert "after stopping safely" in result.stderr and "in loop" in result.stderr
+
+
+def test_a_node_under_a_storm_of_sigints_ends_cleanly_with_status_0() -> None:
+    # Signals coming faster than a handler returns: a handler that set the stop event itself ran
+    # again inside itself, until the stack overflowed.
+    result = end_held("no", storm=True)
+    assert result.returncode == 0, result.stderr
+    assert "last stop sent" in result.stdout
+    assert "Traceback" not in result.stderr and "still running" not in result.stderr, result.stderr
