@@ -175,6 +175,15 @@ class CommandMapper:
         )
         self._flip, self._held, self._moving = (np.empty(size, dtype=bool) for _ in range(3))
 
+    def steering_at(self, steer_angle: FloatArray) -> None:
+        """Take `steer_angle` ((count,) rad, as measured) as every cell's previous steer angle: the
+        next mapping then turns no wheel by more than 90 degrees from where it really points,
+        whatever was commanded before (a command it has not reached yet, or one given for
+        another object's motion)."""
+        self.steer_angle = wrap_angle(np.asarray(steer_angle, dtype=float)).copy()
+        self._cos = np.cos(self.steer_angle)
+        self._sin = np.sin(self.steer_angle)
+
     def hold(self) -> CellSetpoints:
         """Every wheel stopped, steering held."""
         return CellSetpoints(self.steer_angle.copy(), np.zeros_like(self.steer_angle), 1.0)

@@ -156,11 +156,13 @@ class ObjectCells:
         """Setpoints for every cell from the objects at `poses` ((m, 3)) moving by `twists` ((m, 3));
         the cells of objects not `moving` ((m,) bool) stop. `claim`: `claim(poses)`, if known.
 
-        With `measured_steer` ((n,) rad, from `cell_states`), a wheel whose steering has not yet
-        reached its command drives only the commanded velocity's component along where it
-        points: it then agrees with the object's rigid motion along its rolling direction
-        instead of pushing it sideways (cells entering under a moving object turn while it
-        passes)."""
+        With `measured_steer` ((n,) rad, from `cell_states`), each wheel is steered at most 90
+        degrees from where it points (turning the other way and spinning backwards otherwise, as
+        swerve modules are optimised against their measured angle), and a wheel whose steering
+        has not yet reached its command drives only the commanded velocity's component along
+        where it points: it then agrees with the object's rigid motion along its rolling
+        direction instead of pushing it sideways (cells entering under a moving object turn
+        while it passes)."""
         vx_all, vy_all = np.zeros(self.count), np.zeros(self.count)
         owner = np.full(self.count, -1, dtype=np.int64)
         spun = np.zeros(self.count, dtype=bool)
@@ -182,6 +184,8 @@ class ObjectCells:
             vy_all[cells[drive]] = vy[claimed][drive]
             if self.presteer_distance > 0.0 and moving.any():
                 presteered = self._presteer(poses[moving], twists[moving], owner, vx_all, vy_all, spun)
+        if measured_steer is not None:
+            self.mapper.steering_at(measured_steer)
         commands = self.mapper.from_velocities(vx_all, vy_all)
         stopped = ((owner < 0) & ~spun) | self.dead
         commands.wheel_rate[stopped] = 0.0

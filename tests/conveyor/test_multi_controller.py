@@ -165,3 +165,23 @@ def test_a_corner_of_the_route_is_approached_faster_than_the_last_goal_and_still
     twists = control.plan(poses, goals, np.array([True, True]), waypoints=np.array([True, False]))
     assert twists[1, 0] == pytest.approx(GAINS.k1 * 0.05)  # the law's own speed at the last goal
     assert twists[0, 0] == pytest.approx(min(4.0 * GAINS.k1 * 0.05, np.sqrt(2.0 * 1.75 * 0.05)))
+
+
+def test_with_measured_steering_no_wheel_is_turned_more_than_90_degrees_from_where_it_points() -> None:
+    control = controller()
+    poses, goals, moving = np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, -0.3, 0.0]]), np.array([True])
+    # Every wheel last commanded along +y, and the object now driven along -y: turned round
+    # from the command, they roll backwards along +y (pi/2), whatever their steering really is.
+    control.cells.mapper.steering_at(np.full(LAYOUT.count, np.pi / 2))
+    control.update(poses, np.array([[0.0, 0.3, 0.0]]), moving)
+    unmeasured = control.update(poses, goals, moving)
+    under = unmeasured.owner == 0
+    assert np.allclose(unmeasured.commands.steer_angle[under], np.pi / 2, atol=0.2)
+    assert np.all(unmeasured.commands.wheel_rate[under] < 0.0)
+    # Measured near -pi/2 (they had not followed the last command yet): they keep pointing there
+    # and roll forwards, instead of swinging through half a turn.
+    control.update(poses, np.array([[0.0, 0.3, 0.0]]), moving)
+    measured = np.full(LAYOUT.count, -np.pi / 2 + 0.3)
+    decision = control.update(poses, goals, moving, measured)
+    assert np.allclose(decision.commands.steer_angle[under], -np.pi / 2, atol=0.2)
+    assert np.all(decision.commands.wheel_rate[under] > 0.0)
