@@ -618,14 +618,20 @@ class Traffic:
                 self.deadlocks += 1
 
     def _may_trail(self, tracked: Tracked, wanted: Slot, holder: int) -> bool:
-        """Whether `tracked` may hold `wanted` with `holder`, which has reached its centre: it goes on
-        straight through it the way `tracked` would enter it, and no other object trails it there."""
+        """Whether `tracked` may hold `wanted` with `holder`, which is past its centre along the way
+        `tracked` would enter it: `holder` has reached that slot (not only come level with its
+        centre from a slot beside it), goes on straight through it that way, and no other object
+        trails it there."""
         if wanted in self.trailer:
             return False
-        route = self.objects[holder].route
-        index = route.index(wanted)
+        other = self.objects[holder]
+        index = other.route.index(wanted)
         entry = _step(tracked.route[tracked.front], wanted)
-        return index + 1 < len(route) and _step(wanted, route[index + 1]) == entry
+        return (
+            index <= other.reached
+            and index + 1 < len(other.route)
+            and _step(wanted, other.route[index + 1]) == entry
+        )
 
     def _set_waiting(self, k: int, since: float | None) -> None:
         self._rows.tracked[k].waiting_since = since

@@ -238,6 +238,22 @@ def test_a_parcel_trails_the_one_ahead_in_its_lane_one_slot_behind_it() -> None:
     assert behind < grid.size + 0.02  # waiting for each slot to be freed, it would be two slots
 
 
+def test_a_parcel_level_with_a_slots_centre_from_the_slot_beside_it_is_not_trailed_there() -> None:
+    world = traffic(out_feeds=[(2, 3)])
+    grid = world.grid
+    x, y, yaw = at(grid, 1, 1)
+    beside = (x, y + 0.02, yaw)  # in slot (1, 1), a little north of the centre of row 1
+    assert world.add(1, beside, at(grid, 2, 3)) is None
+    assert world.objects[1].route[:3] == [(1, 1), (2, 1), (2, 2)]  # east into (2, 1), then north
+    assert world.add(2, at(grid, 2, 0), at(grid, 2, 3)) is None  # north up column 2
+    poses = {1: beside, 2: at(grid, 2, 0)}
+    for k in range(3):
+        world.update(k * 0.01, poses)
+    assert world.holder.get((2, 1)) == 1
+    # Object 1 is past the centre of (2, 1) along object 2's way (north), but has not reached it.
+    assert (2, 1) not in world.trailer and world.objects[2].lead is None
+
+
 def test_a_parcel_trailing_one_that_stops_for_good_gives_its_slots_back_and_goes_round() -> None:
     world = traffic(out_feeds=[(5, 0)], stuck_after=1.0)
     grid = world.grid
