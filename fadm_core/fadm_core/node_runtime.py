@@ -27,7 +27,6 @@ from rclpy.signals import SignalHandlerOptions
 from fadm_core.config import refuse_fixed_changes
 from fadm_core.params_file import load_params_document, node_defaults, section_parameters
 from fadm_core.schema import SHARED, Kind, Param, Schema
-from fadm_core.stop_signals import ENDING, stop_on_signals
 from fadm_core.validators import ConfigError
 
 Config = TypeVar("Config")
@@ -188,25 +187,35 @@ LAST_MESSAGE_LINGER = 0.1  # s a node stays after its last stop command (see run
 class Ending:
     """A node's end on SIGINT or SIGTERM, sure to come within `grace` s of the signal.
 
-    The signal sets `stop` from a thread of its own (`fadm_core.stop_signals`): a call into rclpy
-    or the DDS layer that never returns cannot leave the process deaf to Ctrl-C and to `ros2
-    launch`'s SIGTERM. If the process is still there `grace` s later, that thread prints every
+    Python runs a signal handler only between two bytecodes of the main thread, so a call into
+    rclpy or the DDS layer that never returned would leave the process deaf to Ctrl-C and to
+    `ros2 launch`'s SIGTERM. The signal also reaches a thread of its own, through the interpreter's
+    wakeup fd, which sets `stop` and, if the process is still there `grace` s later, prints every
     thread's stack to stderr and exits: with status 0 when the node had nothing left to stop (its
     `on_shutdown` had run, or it has none: it drives nothing), 1 otherwise.
     `kill -USR1 PID` prints the stacks at any time, without ending anything.
     """
 
     def __init__(self, grace: float = SHUTDOWN_GRACE) -> None:
+        self.stop = threading.Event()
         self._grace = grace
         self._safe = threading.Event()
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: self.stop.set())
         faulthandler.register(signal.SIGUSR1, all_threads=True)
-        self.stop = stop_on_signals(ENDING, then=self._overdue)
+        read_end, write_end = os.pipe()
+        os.set_blocking(write_end, False)
+        signal.set_wakeup_fd(write_end, warn_on_full_buffer=False)
+        threading.Thread(target=self._watch, args=(read_end,), name="ending", daemon=True).start()
 
     def stopped_safely(self) -> None:
         """The node has stopped what it drives: from here on, a hang only delays the exit."""
         self._safe.set()
 
-    def _overdue(self) -> None:
+    def _watch(self, read_end: int) -> None:
+        while os.read(read_end, 1)[0] not in (signal.SIGINT, signal.SIGTERM):
+            pass
+        self.stop.set()
         time.sleep(self._grace)
         safe = self._safe.is_set()
         print(

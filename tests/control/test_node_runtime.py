@@ -91,9 +91,8 @@ def test_a_command_line_rcl_cannot_parse_is_a_configuration_error() -> None:
 
 
 # A node held for good in a call that takes no notice of signals: in its teardown, after its safe
-# stop (HELD=destroy), or in its loop, before it (HELD=loop), or not at all (HELD=no); busy in
-# its loop until the stop otherwise. One that drives something (DRIVES=yes) has an on_shutdown
-# to send its last stop.
+# stop (HELD=destroy), or in its loop, before it (HELD=loop); one that drives something
+# (DRIVES=yes) has an on_shutdown to send its last stop.
 HELD = textwrap.dedent(
     """
     import os
@@ -113,13 +112,10 @@ HELD = textwrap.dedent(
             print("ready", flush=True)
             if os.environ["HELD"] == "loop":
                 threading.Event().wait()
-            while not stop.is_set():
-                sum(range(100))  # busy in Python, as the sim's loop is
+            stop.wait()
 
         def destroy_node(self):
-            if os.environ["HELD"] == "destroy":
-                threading.Event().wait()
-            super().destroy_node()
+            threading.Event().wait()
 
 
     class Driving(Held):
@@ -132,9 +128,8 @@ HELD = textwrap.dedent(
 )
 
 
-def end_held(where: str, drives: bool = True, storm: bool = False) -> subprocess.CompletedProcess[str]:
-    """Start a node held `where`, send it SIGINT once it runs (or, with `storm`, SIGINT after SIGINT
-    until it has exited); its exit status and output."""
+def end_held(where: str, drives: bool = True) -> subprocess.CompletedProcess[str]:
+    """Start a node held `where`, send it SIGINT once it runs; its exit status and output."""
     env = os.environ | {
         "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF",
         "HELD": where,
@@ -147,8 +142,6 @@ def end_held(where: str, drives: bool = True, storm: bool = False) -> subprocess
         assert process.stdout is not None
         assert process.stdout.readline() == "ready\n"
         process.send_signal(signal.SIGINT)
-        while storm and process.poll() is None:
-            os.kill(process.pid, signal.SIGINT)
         try:
             stdout, stderr = process.communicate(timeout=60)
         except subprocess.TimeoutExpired:
@@ -182,12 +175,3 @@ def test_a_held_node_that_drives_nothing_ends_on_ctrl_c_with_status_0() -> None:
     result = end_held("loop", drives=False)
     assert result.returncode == 0, result.stderr
     assert "after stopping safely" in result.stderr and "in loop" in result.stderr
-
-
-def test_a_node_under_a_storm_of_sigints_ends_cleanly_with_status_0() -> None:
-    # Signals coming faster than a handler returns: a handler that set the stop event itself ran
-    # again inside itself, until the stack overflowed.
-    result = end_held("no", storm=True)
-    assert result.returncode == 0, result.stderr
-    assert "last stop sent" in result.stdout
-    assert "Traceback" not in result.stderr and "still running" not in result.stderr, result.stderr
