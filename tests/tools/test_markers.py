@@ -210,14 +210,17 @@ def test_sim_markers_show_its_wheels_object_and_contacts(rosgraph: RosGraph) -> 
     # The steering slews to 0.3 rad in 0.05 s and the wheels spin up in 0.03 s: steady after 1 s.
     steady = time.monotonic() + 1.0
     deadline = steady + 20.0
+    steady_stamp = math.inf  # the sim's time (s) once commanded for 1 s
     while True:
         commands.publish(codec.commands(seconds_to_stamp(0.0), np.full(N, steer), np.full(N, wheel_rate)))
         time.sleep(0.02)
         times = np.array([stamp_to_seconds(m.header.stamp) for m in truth.snapshot()])
+        if math.isinf(steady_stamp) and time.monotonic() > steady and times.size:
+            steady_stamp = times[-1]
         views = [a for a in markers.snapshot()[-3:] if "sim/object/outline" in by_ns(a)]
-        # A view from the steady state, between two true poses.
+        # A view from the steady state (not one sent before it), between two true poses.
         at = stamp_to_seconds(views[0].markers[0].header.stamp) if views else -1.0
-        if time.monotonic() > steady and times.size and times[0] <= at <= times[-1]:
+        if at >= steady_stamp and times[0] <= at <= times[-1]:
             break
         assert time.monotonic() < deadline, "no sim markers"
     shown = by_ns(views[0])
