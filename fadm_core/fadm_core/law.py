@@ -166,9 +166,7 @@ class CommandMapper:
         self.steer_hold_speed = steer_hold_speed
         self.max_wheel_speed = max_wheel_speed
         self.wheel_radius = wheel_radius
-        self.steer_angle = np.broadcast_to(wrap_angle(initial_steer), (count,)).copy()
-        self._cos = np.cos(self.steer_angle)
-        self._sin = np.sin(self.steer_angle)
+        self.steering_at(np.broadcast_to(initial_steer, (count,)))
         size = min(count, BLOCK)
         self._vx, self._vy, self._ux, self._uy, self._dot, self._speed, self._scratch, self._sign = (
             np.empty(size) for _ in range(8)
@@ -180,7 +178,7 @@ class CommandMapper:
         next mapping then turns no wheel by more than 90 degrees from where it really points,
         whatever was commanded before (a command it has not reached yet, or one given for
         another object's motion)."""
-        self.steer_angle = wrap_angle(np.asarray(steer_angle, dtype=float)).copy()
+        self.steer_angle = wrap_angle(steer_angle)
         self._cos = np.cos(self.steer_angle)
         self._sin = np.sin(self.steer_angle)
 
