@@ -203,8 +203,10 @@ class EchoSpec(NodeSpec):
         return [sys.executable, str(ROOT / "bench" / "echo_node.py")]
 
 
-def run_case(cells: int, overrides: dict[str, Any], measure: Any, echo: bool = False) -> dict[str, Any]:
-    env = isolated_environment()
+def run_case(
+    cells: int, overrides: dict[str, Any], measure: Any, echo: bool, dds_profile: bool
+) -> dict[str, Any]:
+    env = isolated_environment(dds_profile=dds_profile)
     domain = int(env["ROS_DOMAIN_ID"])
     client = Client(domain)
     spec = (
@@ -239,18 +241,17 @@ def main() -> int:
     args = parser.parse_args()
     grid = {"grid.rows": 100, "grid.cols": 100}
     rows: list[dict[str, Any]] = []
-    if not args.default_transport:
-        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds.xml")
+    profile = not args.default_transport
     nodes = [False] if args.no_floor else [True, False]  # echo (the floor) first, then the controller
     latency_cases: list[tuple[int, dict[str, Any], int, float, bool]] = [
         (9, {}, args.poses, rate, echo) for rate in args.rates for echo in nodes
     ]
     latency_cases.append((10_000, grid, max(args.poses // 10, 10), 20.0, False))
     for cells, overrides, poses, rate, echo in latency_cases:
-        result = run_case(cells, overrides, lambda c, p=poses, r=rate: ping_pong(c, p, r), echo)
+        result = run_case(cells, overrides, lambda c, p=poses, r=rate: ping_pong(c, p, r), echo, profile)
         rows.append({"case": "latency", **result})
     for echo in nodes:
-        result = run_case(9, {"rate_hz": 1000.0}, lambda c: sustained(c, args.seconds, 1000.0), echo)
+        result = run_case(9, {"rate_hz": 1000.0}, lambda c: sustained(c, args.seconds, 1000.0), echo, profile)
         rows.append({"case": "sustained", **result})
     machine = f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}"
     print(

@@ -8,8 +8,8 @@ opposite one at up to 0.4 m/s (wheels of 2 cm radius). Everything else comes fro
 
 Large messages: a 10,000-cell `cell_commands` is 720 kB. Fast DDS's default shared-memory
 segment (512 kB) cannot carry it, so it would go over UDP in fragments; config/fastdds.xml
-enlarges the segment, and this benchmark runs with it (FASTRTPS_DEFAULT_PROFILES_FILE)
-unless `--default-transport`.
+enlarges the segment, and this benchmark runs with it, as every isolated graph does
+(fadm_core.graph.isolated_environment); bench/controller_latency.py measures the difference.
 
 Prints the real-time factor, the final error, the settling time and the CPU share of every node.
 
@@ -20,13 +20,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 from pathlib import Path
 
 # Runnable from a clone without installing: the packages live in the source tree.
 from fadm_control.experiment import run_experiment
-
-ROOT = Path(__file__).resolve().parents[1]
 
 HALF_DIAGONAL = 2.2  # m from the centre along x and along y: the object's corner starts
 TABLE = {
@@ -38,17 +35,13 @@ TABLE = {
     "object.width": 0.4,
 }
 RATE_HZ = 100.0
-FASTDDS_PROFILE = ROOT / "config" / "fastdds.xml"
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=40.0, help="sim time (s)")
-    parser.add_argument("--default-transport", action="store_true", help="without config/fastdds.xml")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    if not args.default_transport:
-        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(FASTDDS_PROFILE)
     start = (-HALF_DIAGONAL, -HALF_DIAGONAL, 0.0)
     goal = (HALF_DIAGONAL, HALF_DIAGONAL, 1.0)
     result = run_experiment(
@@ -67,10 +60,7 @@ def main() -> int:
     error = result.final_error
     settling = result.settling_time
     cpu_share = {name: seconds / result.wall_time for name, seconds in result.cpu_seconds.items()}
-    print(
-        f"100x100 table, {RATE_HZ:g} Hz, corner {start} -> corner {goal}, transport "
-        f"{'default' if args.default_transport else FASTDDS_PROFILE.name}"
-    )
+    print(f"100x100 table, {RATE_HZ:g} Hz, corner {start} -> corner {goal}, Fast DDS profile fastdds.xml")
     print(
         "| sim (s) | wall (s) | real-time factor | error x, y (mm) | error yaw (mrad) | settling (s) | "
         + " | ".join(f"CPU {name}" for name in cpu_share)

@@ -24,11 +24,13 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from fadm_core.config import default_config_path
+from fadm_core.params_file import dds_profile_path
 
 _domain_counter = itertools.count()
 # ROS domain -> the open lock file that reserves it for this process.
 _domain_leases: dict[int, int] = {}
 DOMAIN_IDS = range(1, 101)  # Fast DDS ports stay below 65535 for these on Linux
+DDS_PROFILE_ENV = "FASTRTPS_DEFAULT_PROFILES_FILE"  # Fast DDS 2 reads its profiles from here
 STACKS_WAIT = 0.5  # s for the nodes to print their stacks (see Graph.dump_stacks)
 
 
@@ -91,11 +93,15 @@ def release_domain(domain_id: int) -> None:
         os.close(fd)
 
 
-def isolated_environment(domain_id: int | None = None) -> dict[str, str]:
+def isolated_environment(domain_id: int | None = None, dds_profile: bool = True) -> dict[str, str]:
     """The current environment with a ROS domain of its own and discovery kept to this machine.
 
     Without `domain_id`, a domain is leased (`lease_domain`); the caller gives it back with
     `release_domain` when its processes have ended, or it is freed when this process exits.
+    With `dds_profile`, Fast DDS reads config/fastdds.xml unless the environment names a profile
+    of its own (FASTRTPS_DEFAULT_PROFILES_FILE); without it, Fast DDS's defaults. The profile is
+    set in this process's environment too, for its own participants in the graph (a `Probe`):
+    Fast DDS reads it from there once, as a process creates its first participant.
     """
     env = dict(os.environ)
     if domain_id is None:
@@ -103,6 +109,10 @@ def isolated_environment(domain_id: int | None = None) -> dict[str, str]:
     env["ROS_DOMAIN_ID"] = str(domain_id)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env.pop("ROS_STATIC_PEERS", None)
+    if dds_profile:
+        env[DDS_PROFILE_ENV] = os.environ.setdefault(DDS_PROFILE_ENV, str(dds_profile_path()))
+    else:
+        env.pop(DDS_PROFILE_ENV, None)
     env["PYTHONUNBUFFERED"] = "1"
     env["RCUTILS_COLORIZED_OUTPUT"] = "0"
     return env

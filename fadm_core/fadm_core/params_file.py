@@ -89,6 +89,15 @@ def default_config_path() -> Path:
         ) from exc
 
 
+def dds_profile_path() -> Path:
+    """Where `config/fastdds.xml` is: the installed share folder (which links to the source
+    tree's file)."""
+    try:
+        return Path(get_package_share_directory("fadm_core")) / "config" / "fastdds.xml"
+    except LookupError as exc:
+        raise ConfigError("fadm_core is not installed, so no config/fastdds.xml: source env.sh") from exc
+
+
 def node_defaults(node_name: str) -> dict[str, Any]:
     """A node's defaults: what `config/fadm.yaml` gives it."""
     return read_params_file(default_config_path(), node_name)

@@ -7,12 +7,15 @@ import signal
 import subprocess
 import sys
 import textwrap
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
 from fadm_core import graph
-from fadm_core.graph import GraphError, isolated_environment, lease_domain, release_domain
+from fadm_core.graph import DDS_PROFILE_ENV, GraphError, isolated_environment, lease_domain, release_domain
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_leases_in_one_process_are_distinct_until_released() -> None:
@@ -60,6 +63,33 @@ def test_the_environment_keeps_discovery_on_this_machine() -> None:
     assert env["ROS_DOMAIN_ID"] == "42"
     assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"
     assert "ROS_STATIC_PEERS" not in env
+
+
+def test_isolated_graphs_and_this_process_read_the_fast_dds_profile_unless_another_is_named(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv(DDS_PROFILE_ENV, raising=False)
+    env = isolated_environment(domain_id=42)
+    assert Path(env[DDS_PROFILE_ENV]).resolve() == (ROOT / "config" / "fastdds.xml").resolve()
+    # This process's own participants too (a Probe): Fast DDS reads the profile from its environment.
+    assert os.environ[DDS_PROFILE_ENV] == env[DDS_PROFILE_ENV]
+    monkeypatch.setenv(DDS_PROFILE_ENV, "/elsewhere/profile.xml")
+    assert isolated_environment(domain_id=42)[DDS_PROFILE_ENV] == "/elsewhere/profile.xml"
+    assert DDS_PROFILE_ENV not in isolated_environment(domain_id=42, dds_profile=False)
+
+
+def test_the_profile_has_participants_announce_themselves_within_half_a_second() -> None:
+    # With discovery by unicast (LOCALHOST), a participant that joins late waits for the others'
+    # next announcement: Fast DDS's default period is 3 s (bench/discovery.py).
+    ns = {"dds": "http://www.eprosima.com"}
+    path = ".//dds:participant/dds:rtps/dds:builtin/dds:discovery_config/dds:leaseAnnouncement"
+    announcement = ET.parse(ROOT / "config" / "fastdds.xml").find(path, ns)
+    assert announcement is not None, "config/fastdds.xml sets no leaseAnnouncement"
+    seconds = (
+        int(announcement.findtext("dds:sec", "0", ns))
+        + int(announcement.findtext("dds:nanosec", "0", ns)) * 1e-9
+    )
+    assert 0.0 < seconds <= 0.5
 
 
 @pytest.mark.graph

@@ -4,17 +4,14 @@
 - The paper's experiment through images converges as through the sim's pose (2 mm, 0.01 rad).
 - While the object is held at its goal, the steering moves at least 10 times less than with
   the sim's noisy pose (the default `pose_noise_xy`, `pose_noise_yaw`).
-The frames are 1.2 MB: Fast DDS's shared-memory segment is enlarged (config/fastdds.xml), as the
-docs tell a user to.
+The frames are 1.2 MB: Fast DDS's shared-memory segment is enlarged (config/fastdds.xml, which
+every isolated graph reads), as the docs tell a user to.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import time
-from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,22 +30,10 @@ from harness import RosGraph
 
 pytestmark = [pytest.mark.graph, pytest.mark.unpaced]
 
-ROOT = Path(__file__).resolve().parents[2]
 CAMERA_PATH = [NodeSpec("fadm_drivers", "marker_pose"), NodeSpec("fadm_control", "pose_filter")]
 IMAGES = {"camera_images": True}
 HOLD_POSE = (0.1, -0.05, 0.3)
 HOLD_SECONDS = 4.0  # s of sim time recorded while holding
-
-
-@pytest.fixture(autouse=True)
-def large_frames() -> Iterator[None]:
-    previous = os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE")
-    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(ROOT / "config" / "fastdds.xml")
-    yield
-    if previous is None:
-        os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE")
-    else:
-        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = previous
 
 
 def test_the_paper_experiment_converges_through_images() -> None:

@@ -28,8 +28,6 @@ from fadm_core.graph import isolated_environment, release_domain
 from fadm_core.messages import pose_to_msg, seconds_to_stamp
 from fadm_core.se2 import yaw_from_quaternion
 
-FASTDDS_PROFILE = Path(__file__).resolve().parents[2] / "config" / "fastdds.xml"
-
 TOKEN = "FADM_ROS2CLI_TOKEN"
 # SIGINT as Ctrl-C, then harder: the signals that end a session, each given this long (s).
 ENDING = ((signal.SIGINT, 15.0), (signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0))
@@ -155,10 +153,8 @@ class Ros2:
 
     def __init__(self, ros2: Path) -> None:
         self.ros2 = ros2
-        # A launched graph and the tools beside it are more than five DDS participants: with
-        # discovery kept to this machine, the default transports let the later ones miss each
-        # other; config/fastdds.xml is what the docs tell a user to export for that.
-        self.env = {**isolated_environment(), "FASTRTPS_DEFAULT_PROFILES_FILE": str(FASTDDS_PROFILE)}
+        # With config/fastdds.xml, as the docs tell a user to export for a graph of many processes.
+        self.env = isolated_environment()
         self.env[TOKEN] = uuid.uuid4().hex
         self.domain_id = int(self.env["ROS_DOMAIN_ID"])
         self.started: list[Tool] = []
