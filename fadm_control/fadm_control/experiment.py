@@ -64,7 +64,7 @@ class Result:
     # first true pose heard after the sim's clock started moving to the last. Start-up (the sim
     # waits for the controller's discovery before its clock starts, and repeats a first frame
     # the controller's subscription did not match in time) is `startup_time` s of wall time
-    # before that: DDS discovery, which took anything from 0.01 s to 3 s here, not the sim's speed.
+    # before that: DDS discovery, not the sim's speed.
     wall_time: float
     timed_sim_time: float
     startup_time: float

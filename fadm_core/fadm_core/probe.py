@@ -83,9 +83,9 @@ class Probe:
 
     def record(self, msg_type: Any, topic: str, qos: QoSProfile | int = 10) -> Inbox:
         """`subscribe`, keeping the messages serialized until they are read: a recording of a
-        fast stream then costs a copy per message instead of a conversion to Python. In the
-        experiment, whose two pose streams come at 25 times real time, this process's CPU per run
-        went from 0.29-0.36 s to 0.17-0.22 s, left to the sim and the controller."""
+        fast stream then costs a copy per message instead of a conversion to Python, and leaves
+        the CPU to the graph (the experiment's pose streams come many times faster than real
+        time)."""
         inbox = Inbox(decode=lambda data: deserialize_message(data, msg_type))
         self.node.create_subscription(msg_type, topic, inbox.add, qos, raw=True)
         return inbox
