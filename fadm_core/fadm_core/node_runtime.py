@@ -27,6 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 from fadm_core.config import refuse_fixed_changes
 from fadm_core.params_file import load_params_document, node_defaults, section_parameters
 from fadm_core.schema import SHARED, Kind, Param, Schema
+from fadm_core.stop_signals import stop_on_signals
 from fadm_core.validators import ConfigError
 
 Config = TypeVar("Config")
@@ -197,11 +198,9 @@ class Ending:
     """
 
     def __init__(self, grace: float = SHUTDOWN_GRACE) -> None:
-        self.stop = threading.Event()
+        self.stop = stop_on_signals()
         self._grace = grace
         self._safe = threading.Event()
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, lambda *_: self.stop.set())
         faulthandler.register(signal.SIGUSR1, all_threads=True)
         read_end, write_end = os.pipe()
         os.set_blocking(write_end, False)

@@ -90,6 +90,34 @@ def test_a_command_line_rcl_cannot_parse_is_a_configuration_error() -> None:
     assert "Traceback" not in result.stderr
 
 
+# A signal that lands while the main thread holds the stop event's lock (inside its set or wait),
+# as a second signal does when it comes during the first one's handler.
+SIGNAL_INSIDE_THE_LOCK = textwrap.dedent(
+    """
+    import os
+    import signal
+
+    from fadm_core.stop_signals import stop_on_signals
+
+    stop = stop_on_signals((signal.SIGUSR2,))
+    with stop._cond:
+        os.kill(os.getpid(), signal.SIGUSR2)
+        for _ in range(100):  # bytecodes, between which the handler runs
+            pass
+    print("set", stop.is_set(), flush=True)
+    """
+)
+
+
+def test_a_signal_landing_inside_the_stop_event_s_own_lock_still_sets_it() -> None:
+    # With threading.Event's lock, the handler waited for ever for the lock its own thread held.
+    result = subprocess.run(
+        [sys.executable, "-c", SIGNAL_INSIDE_THE_LOCK], capture_output=True, text=True, timeout=20
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "set True"
+
+
 # A node held for good in a call that takes no notice of signals: in its teardown, after its safe
 # stop (HELD=destroy), or in its loop, before it (HELD=loop); one that drives something
 # (DRIVES=yes) has an on_shutdown to send its last stop.

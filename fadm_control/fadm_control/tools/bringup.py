@@ -12,12 +12,12 @@ import argparse
 import os
 import signal
 import sys
-import threading
 from pathlib import Path
 
 from fadm_control.tools import EXIT_FAILED, EXIT_OK, ToolError
 from fadm_control.tools.graphs import DESCRIPTIONS, GRAPHS, build
 from fadm_core.graph import Graph
+from fadm_core.stop_signals import stop_on_signals
 
 POLL = 0.1  # s between two looks at the nodes
 
@@ -65,9 +65,7 @@ def run(args: argparse.Namespace) -> int:
         for command in commands:
             print(" ".join(command))
         return EXIT_OK
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = stop_on_signals((signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
     status = EXIT_OK
     # The shell's own environment (its ROS domain), with the nodes' prints unbuffered.
     with Graph(env={**os.environ, "PYTHONUNBUFFERED": "1"}, echo=sys.stdout) as graph:

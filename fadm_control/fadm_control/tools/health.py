@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import threading
 import time
@@ -21,6 +20,7 @@ from dataclasses import dataclass
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from fadm_control.tools import DIAGNOSTICS_QOS, EXIT_FAILED, EXIT_NO_GRAPH, EXIT_OK, ToolError, probe
+from fadm_core.stop_signals import stop_on_signals
 
 STALE_AFTER = 5.0  # s, as diagnostic_aggregator's default
 COLLECT = 1.5  # s
@@ -83,9 +83,7 @@ def render(seen: dict[tuple[str, str], Seen], now: float) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = stop_on_signals()
     seen: dict[tuple[str, str], Seen] = {}
     lock = threading.Lock()
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import threading
 import time
 from pathlib import Path
 
@@ -20,6 +19,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from fadm_control.tools import ToolError, probe
 from fadm_control.tools.bag import FLUSH_PERIOD, BagWriter, Topic, message_class, qos_dict, recover
 from fadm_core.probe import Probe
+from fadm_core.stop_signals import stop_on_signals
 
 DEFAULT_TOPICS = (
     "object_pose",
@@ -102,9 +102,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"recovered {bag.message_count} messages into {target}")
         return 0
     directory = args.output or Path(time.strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-        signal.signal(signum, lambda *_: stop.set())
+    stop = stop_on_signals((signal.SIGINT, signal.SIGTERM, signal.SIGHUP))
     bag = BagWriter(directory)
     try:
         with probe("fadm_record") as node:
