@@ -5,6 +5,7 @@ with DDS discovery off: it talks to no other test's graph."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -112,10 +113,67 @@ SIGNAL_INSIDE_THE_LOCK = textwrap.dedent(
 def test_a_signal_landing_inside_the_stop_event_s_own_lock_still_sets_it() -> None:
     # With threading.Event's lock, the handler waited for ever for the lock its own thread held.
     result = subprocess.run(
-        [sys.executable, "-c", SIGNAL_INSIDE_THE_LOCK], capture_output=True, text=True, timeout=20
+        [sys.executable, "-c", SIGNAL_INSIDE_THE_LOCK],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=20,
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "set True"
+
+
+# A node whose loop waits on the stop event again and again, which has a last stop to send.
+STORMED = textwrap.dedent(
+    """
+    import sys
+    import time
+
+    from rclpy.node import Node
+
+    from fadm_core.node_runtime import run
+
+
+    class Stormed(Node):
+        def __init__(self):
+            super().__init__("run_stormed")
+
+        def loop(self, executor, stop):
+            print("ready", flush=True)
+            while not stop.wait(0.0005):
+                pass
+
+        def on_shutdown(self):
+            time.sleep(1.0)  # under the storm still: every signal runs the handler again
+            print("last stop sent", flush=True)
+
+
+    sys.exit(run(Stormed, sys.argv))
+    """
+)
+
+
+@pytest.mark.parametrize("attempt", [1, 2])
+def test_a_node_under_a_storm_of_sigints_still_sends_its_last_stop_and_exits_0(attempt: int) -> None:
+    # A SIGINT every 0.1 ms until it is gone: handlers land inside handlers and inside the waits.
+    env = os.environ | {"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}
+    process = subprocess.Popen(
+        [sys.executable, "-c", STORMED], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert process.stdout is not None
+        assert process.stdout.readline() == "ready\n"
+        deadline = time.monotonic() + 30.0
+        while process.poll() is None and time.monotonic() < deadline:
+            with contextlib.suppress(ProcessLookupError):
+                process.send_signal(signal.SIGINT)
+            time.sleep(0.0001)
+        stdout, stderr = process.communicate(timeout=10)
+    finally:
+        process.kill()
+        process.wait()
+    assert process.returncode == 0, stderr
+    assert "last stop sent" in stdout and "Traceback" not in stderr, stderr
 
 
 # A node held for good in a call that takes no notice of signals: in its teardown, after its safe
