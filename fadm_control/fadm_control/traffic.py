@@ -37,7 +37,9 @@ out-feed) hold their slots for good; a route meeting them is planned again aroun
 object that still waits longer than `stall_limit` s is reported as stalled (`deadlocks`). One
 that trails an object that stops moving (lost, stuck) gives back the shared slots its grown
 footprint does not reach into and is routed round it; where it already reaches into them, it
-waits, and is reported if it waits that long.
+backs off within the slot it has reached, which it holds, and then gives them back. Where
+another object trails it there, that one keeps one slot behind it only while it does not come
+back: it waits instead, and is reported if it waits that long.
 
 No rclpy here.
 """
@@ -205,6 +207,9 @@ class Tracked:
     lost: bool = False  # no pose: it holds its slots and gets no goal
     static: set[Slot] = field(default_factory=set)  # slots held by an object that is not routed
     lead: int | None = None  # the object whose slots at the front it trails (held with it), if any
+    # Its trailed object will not move on and its footprint still reaches into their shared slot:
+    # it backs off to the centre of the last slot it reached, to give that slot back.
+    backing: bool = False
     routed: bool = field(init=False)  # it has a route: a static object never gets one
 
     def __post_init__(self) -> None:
@@ -486,7 +491,10 @@ class Traffic:
 
     def _untrail(self, k: int, pose: FloatArray) -> None:
         """Row `k`'s object gives back the slots it trails that its grown footprint at `pose` does
-        not reach into (its trailed object will not move on: traffic routes it round)."""
+        not reach into (its trailed object will not move on: traffic routes it round). Where it
+        still reaches into one, it backs off to the centre of the last slot it reached, which it
+        holds, unless another object trails it there: that one keeps one slot behind it only
+        while it does not come back."""
         tracked = self._rows.tracked[k]
         if np.isnan(pose[0]):
             return
@@ -502,6 +510,9 @@ class Traffic:
             tracked.front -= 1
         if self.trailer.get(route[tracked.front]) != tracked.ident:
             tracked.lead = None
+        held = route[tracked.rear : tracked.reached + 1]
+        followed = any(self.trailer.get(slot, tracked.ident) != tracked.ident for slot in held)
+        tracked.backing = tracked.lead is not None and not followed
         self._refresh(tracked)
 
     def _row_index(self, ids: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -719,10 +730,13 @@ class Traffic:
 
     def _goal(self, tracked: Tracked) -> Pose:
         """The end of the straight run of held slots from the last reached one; the destination
-        at the end of the route."""
+        at the end of the route; the centre of the last reached slot for one backing off
+        (`_untrail`)."""
         route, last = tracked.route, len(tracked.route) - 1
         if tracked.reached == last:
             return tracked.final
+        if tracked.backing:
+            return (*self.grid.centre(route[tracked.reached]), tracked.final[2])
         start = end = tracked.reached
         step = _step(route[start], route[start + 1]) if start < tracked.front else (0, 0)
         while end < tracked.front and _step(route[end], route[end + 1]) == step:

@@ -276,6 +276,32 @@ def test_a_parcel_trailing_one_that_stops_for_good_gives_its_slots_back_and_goes
     assert not world.trailer and (1, 0) not in world.objects[2].route[1:]
 
 
+def test_a_parcel_trailing_one_stopped_past_a_slots_centre_backs_off_and_goes_round() -> None:
+    # The one ahead stops for good on its way from (1, 0) into (2, 0): one slot behind it, the
+    # trailing parcel's grown footprint reaches into (1, 0), and it waited there for ever.
+    world = traffic(out_feeds=[(5, 0)], stuck_after=1.0)
+    grid = world.grid
+    x, y, yaw = at(grid, 1, 0)
+    pinned = (x + 0.19, y, yaw)
+    assert world.add(1, pinned, at(grid, 5, 0)) is None
+    assert world.add(2, at(grid, 0, 0), at(grid, 5, 0)) is None
+    poses = {1: pinned, 2: at(grid, 0, 0)}
+    delivered, backed = False, math.inf
+    for k in range(2000):
+        goals = world.update(k * 0.01, poses)
+        poses[2] = move(poses[2], goals[2], 0.01)  # object 1 is pinned (dead cells under it)
+        if world.objects[2].backing:
+            backed = min(backed, k * 0.01)
+        gap = footprint_gap(posed(SQUARE, poses[1]), posed(SQUARE, poses[2]))
+        assert gap >= PITCH + MARGIN - 0.002 - 0.01 - 1e-9
+        if world.arrived(2) and math.dist(poses[2][:2], goals[2][:2]) < 1e-9:
+            delivered = True
+            break
+    assert delivered and world.deadlocks == 0
+    assert world.objects[1].stuck and backed < 2.0  # it backed off once object 1 was stuck
+    assert not world.trailer and (1, 0) not in world.objects[2].route[1:]
+
+
 def test_of_the_shortest_routes_the_one_fewest_other_routes_share_is_taken() -> None:
     world = traffic(out_feeds=[(3, 3)])
     grid = world.grid
