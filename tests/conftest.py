@@ -11,6 +11,7 @@ from typing import Any
 import pytest
 
 import pacing
+import shm_zombies
 from harness import RosGraph, ros_graph
 
 # SIGTERM (a CI job cancelled, `timeout`) ends a test run as Ctrl-C does: the tests' `finally`
@@ -30,6 +31,13 @@ if "PYTEST_XDIST_WORKER" in os.environ:
 # it): a long module started last would run alone at the end.
 LONGEST_FIRST = ("hil", "ros2cli", "loop", "faults", "tools", "conveyor", "dxl", "sim", "control", "drivers")
 TESTS = Path(__file__).parent
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    # Once, in the main process, when every worker and the nodes it started have ended: the
+    # shared memory of the processes killed on the way (tests/shm_zombies.py).
+    if not hasattr(session.config, "workerinput"):
+        shm_zombies.remove_zombies()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
