@@ -81,21 +81,21 @@ def default_config_path() -> Path:
     override = os.environ.get(CONFIG_ENV)
     if override:
         return Path(override)
-    try:
-        return Path(get_package_share_directory("fadm_core")) / "config" / "fadm.yaml"
-    except LookupError as exc:
-        raise ConfigError(
-            f"fadm_core is not installed, so no config/fadm.yaml: source env.sh or set ${CONFIG_ENV}"
-        ) from exc
+    return _installed_config("fadm.yaml", f" or set ${CONFIG_ENV}")
 
 
 def dds_profile_path() -> Path:
     """Where `config/fastdds.xml` is: the installed share folder (which links to the source
     tree's file)."""
+    return _installed_config("fastdds.xml")
+
+
+def _installed_config(name: str, remedy: str = "") -> Path:
+    """`config/<name>` in fadm_core's installed share folder; ConfigError if it is not installed."""
     try:
-        return Path(get_package_share_directory("fadm_core")) / "config" / "fastdds.xml"
+        return Path(get_package_share_directory("fadm_core")) / "config" / name
     except LookupError as exc:
-        raise ConfigError("fadm_core is not installed, so no config/fastdds.xml: source env.sh") from exc
+        raise ConfigError(f"fadm_core is not installed, so no config/{name}: source env.sh{remedy}") from exc
 
 
 def node_defaults(node_name: str) -> dict[str, Any]:
