@@ -28,6 +28,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike
 
+from fadm_core import yaml_files
 from fadm_core.arrays import FloatArray
 
 # A marker's corners in its own frame, per unit side, in OpenCV's order.
@@ -217,7 +218,7 @@ def read_extrinsics(path: str | os.PathLike[str]) -> tuple[FloatArray, FloatArra
     `centre: [x, y, z]` and `rotation: [9 values, row-major]`, frame `table`.
     ValueError naming the file when it is not that."""
     with open(path, encoding="utf-8") as file:
-        document = yaml.safe_load(file)
+        document = yaml_files.load(file)
     try:
         centre = np.asarray(document["centre"], dtype=float).reshape(3)
         rotation = np.asarray(document["rotation"], dtype=float).reshape(3, 3)

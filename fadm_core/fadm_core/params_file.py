@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 from ament_index_python.packages import get_package_share_directory
 
+from fadm_core import yaml_files
 from fadm_core.validators import ConfigError
 
 CONFIG_ENV = "FADM_CONFIG"
@@ -42,7 +43,7 @@ def load_params_document(path: str | os.PathLike[str]) -> Mapping[str, Any]:
         raise ConfigError(f"parameters file not found: {path}")
     try:
         with path.open() as stream:  # read from the file, so that YAML's message names it
-            document = yaml.safe_load(stream)
+            document = yaml_files.load(stream)
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
     except OSError as exc:

@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fadm_core import yaml_files
 from fadm_core.config import (
     CONTROLLER_SCHEMA,
     CellLayout,
@@ -19,6 +21,7 @@ from fadm_core.config import (
     ControllerConfig,
     ObjectSpec,
     SharedConfig,
+    default_config_path,
     node_defaults,
     pair_closer_than,
     read_params_file,
@@ -200,6 +203,12 @@ def test_a_yaml_syntax_error_names_the_file_and_line(tmp_path: Path) -> None:
     path.write_text("controller:\n  ros__parameters:\n    k1: [0.6\n")
     with pytest.raises(ConfigError, match=r"broken\.yaml: not valid YAML(.|\n)*line 3"):
         read_params_file(path, "controller")
+
+
+def test_yaml_files_read_what_safe_load_reads_with_libyaml_where_pyyaml_has_it() -> None:
+    text = default_config_path().read_text()
+    assert yaml_files.load(text) == yaml.safe_load(text)
+    assert (yaml_files.SAFE_LOADER is yaml.CSafeLoader) == yaml.__with_libyaml__
 
 
 def test_a_file_that_is_not_a_parameters_mapping_is_refused(tmp_path: Path) -> None:

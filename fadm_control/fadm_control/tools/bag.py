@@ -35,6 +35,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
 from fadm_control.tools import ToolError
+from fadm_core import yaml_files
 
 FLUSH_PERIOD = 0.5  # s: at most this much of a killed recording is lost
 CHUNK_SIZE = 4 * 1024 * 1024  # bytes; chunks are closed at every flush anyway
@@ -239,7 +240,7 @@ def mcap_files(path: Path) -> list[Path]:
         return [path]
     metadata = path / "metadata.yaml"
     if metadata.is_file():
-        info = yaml.safe_load(metadata.read_text()).get("rosbag2_bagfile_information", {})
+        info = yaml_files.load(metadata.read_text()).get("rosbag2_bagfile_information", {})
         files = [path / name for name in info.get("relative_file_paths", [])]
         if files and all(f.is_file() for f in files):
             return files
@@ -292,7 +293,7 @@ def recover(source: Path, target: Path) -> BagWriter:
                     Topic(
                         message.topic,
                         message.type_name,
-                        yaml.safe_load(metadata.get("offered_qos_profiles", "")) or [],
+                        yaml_files.load(metadata.get("offered_qos_profiles", "")) or [],
                         metadata.get("topic_type_hash", ""),
                     )
                 )

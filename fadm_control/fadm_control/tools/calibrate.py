@@ -22,6 +22,7 @@ import yaml
 from sensor_msgs.msg import CameraInfo, Image
 
 from fadm_control.tools import EXIT_NO_GRAPH, EXIT_OK, ToolError, probe
+from fadm_core import yaml_files
 from fadm_core.camera_geometry import MarkerLayout, PinholeCamera, write_extrinsics
 from fadm_core.config import node_defaults
 from fadm_core.params_file import default_config_path
@@ -55,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def read_markers(path: Path) -> MarkerLayout:
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml_files.load(path.read_text())
         places = {int(k): [float(v) for v in place] for k, place in document["markers"].items()}
         if any(len(place) != 3 for place in places.values()):
             raise ValueError("each marker needs [x, y, yaw]")
@@ -75,7 +76,7 @@ def read_markers(path: Path) -> MarkerLayout:
 
 def read_intrinsics(path: Path) -> Intrinsics:
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml_files.load(path.read_text())
         k = np.asarray(document["camera_matrix"]["data"], dtype=float).reshape(3, 3)
         d = np.zeros(5)
         given = np.asarray(document["distortion_coefficients"]["data"], dtype=float).reshape(-1)[:5]

@@ -30,6 +30,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Bool
 
 from fadm_control.tools import DIAGNOSTICS_QOS, EXIT_FAILED, EXIT_NO_GRAPH, EXIT_REJECTED, ToolError, probe
+from fadm_core import yaml_files
 from fadm_core.messages import FRAME, pose_from_msg, pose_to_msg, seconds_to_stamp
 from fadm_core.node_runtime import LATCHED_QOS, STREAM_SUBSCRIBE_QOS
 from fadm_core.probe import Inbox, Probe
@@ -268,7 +269,7 @@ def load_tour(path: Path) -> tuple[list[Goal], float]:
     if not path.is_file():
         raise ToolError(f"tour file not found: {path}")
     try:
-        document = yaml.safe_load(path.read_text())
+        document = yaml_files.load(path.read_text())
     except yaml.YAMLError as exc:
         raise ToolError(f"{path}: not valid YAML: {exc}") from exc
     if not isinstance(document, dict) or not isinstance(document.get("goals"), list) or not document["goals"]:

@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from fadm_control.tools import ToolError
+from fadm_core import yaml_files
 from fadm_core.config import ConfigError, node_defaults, read_params_file
 from fadm_core.graph import NodeSpec
 from fadm_core.node_runtime import OPTIONAL_ARRAYS
@@ -121,7 +122,7 @@ def parse_override(text: str, graph: str, specs: Sequence[NodeSpec]) -> tuple[st
             f"--set {text!r}: {node} has no parameter {name!r}; its parameters: {', '.join(sorted(known))}"
         )
     try:
-        value = yaml.safe_load(raw)
+        value = yaml_files.load(raw)
     except yaml.YAMLError as exc:
         raise ToolError(f"--set {text!r}: the value is not valid YAML: {exc}") from exc
     return node, name, _typed(f"--set {node}:{name}", value, known[name])
