@@ -149,7 +149,8 @@ class MultiObjectController:
     def _limited(self, ids: Sequence[int], twists: FloatArray) -> NDArray[np.float64]:
         """`twists` changed from each object's last by at most `accel_max` * `period` (centre
         velocity, m/s) and that over the reach (yaw rate): every wheel under an object then
-        follows its ramp, none has to reverse faster than the drives can."""
+        follows its ramp, none has to reverse faster than the drives can. The centre's change
+        goes first to stopping its motion across the wanted direction (`ramp_towards`)."""
         if math.isinf(self.accel_max):
             return twists
         wanted = np.asarray(ids, dtype=np.int64)
@@ -163,12 +164,36 @@ class MultiObjectController:
                 slot = order[np.minimum(np.searchsorted(last_ids, wanted, sorter=order), last_ids.size - 1)]
                 known = last_ids[slot] == wanted
                 previous[known] = last[slot[known]]
-        change = twists - previous
         step = self.accel_max * self.period
-        norm = np.hypot(change[:, 0], change[:, 1])
-        change[:, :2] *= np.minimum(1.0, step / np.maximum(norm, 1e-300))[:, None]
+        change = twists - previous
+        change[:, :2] = ramp_towards(previous[:, :2], twists[:, :2], step) - previous[:, :2]
         turn = step / self.cells.reach
         change[:, 2] = np.clip(change[:, 2], -turn, turn)
         limited = previous + change
         self._last = (wanted, limited)
         return limited
+
+
+def ramp_towards(previous: FloatArray, wanted: FloatArray, step: float) -> NDArray[np.float64]:
+    """Velocities ((m, 2), m/s) from `previous` towards `wanted`, each changed by at most `step`
+    (m/s). Within reach, `wanted`. Else the change first stops the motion across the wanted
+    direction, and what is left of `step` goes along it. Straight at `wanted` instead, an object
+    turning a corner from speed v would drift on across its new lane for as long as it takes to
+    speed up along it, (v / a) V / 2 for a new speed V, instead of the v^2 / (2 a) it takes to
+    stop. Towards rest (`wanted` zero), straight at it."""
+    change = wanted - previous
+    norm = np.hypot(change[:, 0], change[:, 1])
+    speed = np.hypot(wanted[:, 0], wanted[:, 1])
+    safe = np.maximum(speed, 1e-300)
+    ux, uy = wanted[:, 0] / safe, wanted[:, 1] / safe
+    along = previous[:, 0] * ux + previous[:, 1] * uy
+    across_x, across_y = previous[:, 0] - along * ux, previous[:, 1] - along * uy
+    across = np.hypot(across_x, across_y)
+    # Stopping the cross motion takes the whole step, or part of it and the rest goes along.
+    kept = np.maximum(across - step, 0.0) / np.maximum(across, 1e-300)
+    rest = np.sqrt(np.maximum(step**2 - np.minimum(across, step) ** 2, 0.0))
+    along_new = along + np.clip(speed - along, -rest, rest)
+    ramped = np.column_stack([along_new * ux + kept * across_x, along_new * uy + kept * across_y])
+    straight = previous + change * np.minimum(1.0, step / np.maximum(norm, 1e-300))[:, None]
+    ramped = np.where((speed == 0.0)[:, None], straight, ramped)
+    return np.where((norm <= step)[:, None], wanted, ramped)

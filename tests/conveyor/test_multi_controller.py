@@ -6,8 +6,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from fadm_control.multi_controller import MultiObjectController
+from fadm_control.multi_controller import MultiObjectController, ramp_towards
 from fadm_core.config import CellLayout, Law
 from fadm_core.law import Gains, cell_velocities
 from fadm_core.object_cells import ObjectCells
@@ -120,6 +122,39 @@ def test_acceleration_and_braking_limits() -> None:
     # Near its goal an object may go no faster than it can stop: sqrt(2 a d).
     near = controller(brake_accel=0.01).update(np.array([[0.4, 0.0, 0.0]]), goals, np.array([True]))
     assert near.twists[0, 0] == pytest.approx(np.sqrt(2.0 * 0.01 * 0.2))  # below the law's k1 e = 0.2
+
+
+def test_a_corner_from_speed_stops_the_motion_across_the_new_lane_first() -> None:
+    """East at 0.19 m/s, then wanted north at 1.15 m/s, 2.5 m/s^2 in 10 ms cycles: the east motion
+    stops as it would braking alone, its drift v^2 / (2 a) plus a cycle's travel, not the 4 cm of
+    a ramp straight at the wanted velocity."""
+    step, period = 0.025, 0.01
+    velocity, drift = np.array([[0.19, 0.0]]), 0.0
+    for _ in range(100):
+        ramped = ramp_towards(velocity, np.array([[0.0, 1.15]]), step)
+        assert np.hypot(*(ramped - velocity)[0]) <= step + 1e-12
+        velocity = ramped
+        drift += velocity[0, 0] * period
+    assert velocity == pytest.approx(np.array([[0.0, 1.15]]))
+    assert drift <= 0.19**2 / (2 * 2.5) + 0.19 * period
+    assert drift > 0.0
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4),
+    st.floats(0.001, 0.1),
+)
+def test_a_ramp_changes_a_velocity_by_at_most_its_step_and_only_towards_the_wanted_one(
+    values: list[float], step: float
+) -> None:
+    previous, wanted = np.array([values[:2]]), np.array([values[2:]])
+    ramped = ramp_towards(previous, wanted, step)
+    assert np.hypot(*(ramped - previous)[0]) <= step * (1 + 1e-9) + 1e-12
+    if np.hypot(*(wanted - previous)[0]) <= step:
+        assert np.array_equal(ramped, wanted)
+    else:
+        assert np.hypot(*(ramped - wanted)[0]) < np.hypot(*(previous - wanted)[0])
 
 
 def test_a_driver_mapping_its_own_cells_from_per_object_motions_commands_what_the_controller_does() -> None:
