@@ -10,6 +10,7 @@ from typing import Any
 
 import pytest
 
+import cpu_report
 import pacing
 import shm_zombies
 from harness import RosGraph, ros_graph
@@ -31,6 +32,14 @@ if "PYTEST_XDIST_WORKER" in os.environ:
 # it): a long module started last would run alone at the end.
 LONGEST_FIRST = ("hil", "ros2cli", "loop", "faults", "tools", "conveyor", "dxl", "sim", "control", "drivers")
 TESTS = Path(__file__).parent
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    cpu_report.add_option(parser)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    cpu_report.configure(config)
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:

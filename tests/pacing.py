@@ -67,6 +67,7 @@ UNPACED = (
     "vision/",
     "test_layout.py",
     "test_pacing.py",
+    "test_cpu_report.py",
     "test_shm_zombies.py",
 )
 
