@@ -47,6 +47,7 @@ def pooled(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "transits": sum(r["delivered"] for r in runs),
         "collisions": sum(r["collisions"] for r in runs),
         "shared_cell_steps": sum(r["shared_cell_steps"] for r in runs),
+        "steps_closer_than_pitch": sum(r["steps_closer_than_pitch"] for r in runs),
         "deadlocks": sum(r["deadlocks"] for r in runs),
         "unsupported_steps": sum(r["unsupported_steps"] for r in runs),
         "min_gap_m": min(gaps) if gaps else None,

@@ -54,6 +54,7 @@ class ConveyorResult:
     objects_max_simultaneous: int = 0
     collisions: int = 0
     shared_cell_steps: int = 0
+    steps_closer_than_pitch: int = 0  # steps with two footprints less than a cell pitch apart
     controller_conflicts: int = 0
     unsupported_steps: int = 0
     min_gap: float = math.inf
@@ -100,6 +101,7 @@ class ConveyorResult:
             "objects_max_simultaneous": self.objects_max_simultaneous,
             "collisions": self.collisions,
             "shared_cell_steps": self.shared_cell_steps,
+            "steps_closer_than_pitch": self.steps_closer_than_pitch,
             "controller_conflicts": self.controller_conflicts,
             "unsupported_steps": self.unsupported_steps,
             "deadlocks": self.deadlocks,
@@ -230,6 +232,7 @@ class Conveyor:
         result.shared_cell_steps += int(step.shared_cells.size > 0)
         result.unsupported_steps += sum(not o.supported for o in step.objects.values())
         result.min_gap = min(result.min_gap, step.min_gap)
+        result.steps_closer_than_pitch += int(step.min_gap < s.pitch)
         if len(self.parcels) > result.objects_max_simultaneous:
             result.objects_max_simultaneous = len(self.parcels)
             result.busiest = self._snapshot()
@@ -267,6 +270,7 @@ def graph_result(setup: ConveyorSetup) -> ConveyorResult:
         objects_max_simultaneous=figures["objects_max_simultaneous"],
         collisions=int(sim.get("collisions", -1)),
         shared_cell_steps=int(sim.get("shared_cell_steps", -1)),
+        steps_closer_than_pitch=int(sim.get("steps_closer_than_pitch", -1)),
         controller_conflicts=int(controller.get("cell_conflicts", -1)),
         min_gap=gap,
         placement_mm=figures["placement_mm"],

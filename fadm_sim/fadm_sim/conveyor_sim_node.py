@@ -66,6 +66,7 @@ class ConveyorSimNode(Node):
         self._spawned: dict[int, tuple[float, float, float]] = {}  # id -> the pose it was put at
         self._motions_step = 0  # the step at which the latest motions came
         self.collisions = self.shared_cell_steps = self.steps = self.refused_motions = 0
+        self.steps_closer_than_pitch = 0  # steps with two footprints less than a cell pitch apart
         self.min_gap = math.inf
         self._last_refusal = ""
         self._poses = self.create_publisher(ObjectPoses, "objects/poses", STREAM_PUBLISH_QOS)
@@ -139,6 +140,7 @@ class ConveyorSimNode(Node):
         self.collisions += step.new_collisions
         self.shared_cell_steps += int(step.shared_cells.size > 0)
         self.min_gap = min(self.min_gap, step.min_gap)
+        self.steps_closer_than_pitch += int(step.min_gap < s.pitch)
         stamp = seconds_to_stamp(self.steps * s.period)
         truth = self.table.poses()
         self._truth.publish(poses_to_msg(stamp, truth))
@@ -155,6 +157,7 @@ class ConveyorSimNode(Node):
             "steps": str(self.steps),
             "collisions": str(self.collisions),
             "shared_cell_steps": str(self.shared_cell_steps),
+            "steps_closer_than_pitch": str(self.steps_closer_than_pitch),
             "min_gap_m": "inf" if math.isinf(self.min_gap) else f"{self.min_gap:.5f}",
             "dead_cells": str(int(self.dead.sum())),
             "refused_motions": str(self.refused_motions),

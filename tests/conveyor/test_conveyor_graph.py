@@ -57,6 +57,8 @@ def test_conveyor_graph_delivers_parcels_without_collision_and_places_them(tmp_p
     assert figures["collisions"] == 0 and figures["shared_cell_steps"] == 0, figures
     assert figures["controller_conflicts"] == 0 and figures["deadlocks"] == 0, figures
     assert figures["min_gap_m"] is None or figures["min_gap_m"] > SETUP.pitch / 2, figures
+    closer = figures["min_gap_m"] is not None and figures["min_gap_m"] < SETUP.pitch
+    assert (figures["steps_closer_than_pitch"] > 0) == closer, figures
     assert figures["placement_error_mm_p99"] <= 2.0 and figures["placement_error_deg_p99"] <= 0.5, figures
     assert figures["controller_ms_p99"] is not None
 

@@ -42,6 +42,8 @@ def test_a_few_objects_are_delivered_without_collision(dead: float) -> None:
     assert summary["controller_conflicts"] == 0 and summary["deadlocks"] == 0
     assert summary["unsupported_steps"] == 0
     assert summary["min_gap_m"] is None or summary["min_gap_m"] > setup.pitch / 2
+    closer = summary["min_gap_m"] is not None and summary["min_gap_m"] < setup.pitch
+    assert (summary["steps_closer_than_pitch"] > 0) == closer
     assert summary["placement_error_mm_p99"] <= 2.0 and summary["placement_error_deg_p99"] <= 0.5
     # Every parcel that came is accounted for: delivered, refused, on the table or still queued.
     accounted = (
