@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -48,7 +49,7 @@ PAPER_START: Pose = (0.4, -0.4, 2.6)
 PAPER_GOAL: Pose = (0.0, 0.0, 0.0)
 PAPER_FINAL_ERROR: Pose = (0.01, 0.01, 0.05)
 RECORD_QOS = QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
-LOCKSTEP_NICE = 10  # niceness added to the processes of a run in lockstep (CFS weight about a tenth)
+LOCKSTEP_NICE = 10  # niceness of the processes of a run in lockstep (CFS weight about a tenth)
 
 
 @dataclass
@@ -159,6 +160,13 @@ def _start_hardware(graph: Graph, probe: Probe, hardware: Sequence[NodeSpec]) ->
         probe.node.destroy_subscription(subscription)
 
 
+def lockstep_nice(starter: int) -> int:
+    """How much nicer than its starter (of niceness `starter`) a run in lockstep makes its
+    processes: to LOCKSTEP_NICE, not that much more than a starter niced already (the benchmark
+    smoke beside the tests), whose run at 19 beside a busy machine missed its timeouts."""
+    return max(LOCKSTEP_NICE - starter, 0)
+
+
 def run_experiment(
     start: Pose = PAPER_START,
     goal: Pose = PAPER_GOAL,
@@ -187,7 +195,7 @@ def run_experiment(
     env = isolated_environment()
     wall_clock = bool(hardware)
     # In lockstep the run keeps its own pace: it yields the CPU to whatever runs in wall time.
-    nice = 0 if wall_clock else LOCKSTEP_NICE
+    nice = 0 if wall_clock else lockstep_nice(os.getpriority(os.PRIO_PROCESS, 0))
     controller_params = {"law": law, **(controller_overrides or {})}
     sim_params: dict[str, Any] = {"initial_pose": list(start), "start_paused": True}
     if wall_clock:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fadm_control.experiment import _poses
+from fadm_control.experiment import LOCKSTEP_NICE, _poses, lockstep_nice
 from fadm_core.messages import pose_to_msg, seconds_to_stamp
 
 
@@ -18,3 +18,9 @@ def test_a_paused_sim_s_repeats_count_once_the_last_one_kept() -> None:
 
 def test_no_poses_no_rows() -> None:
     assert _poses([]).shape == (0, 4)
+
+
+def test_a_lockstep_run_is_niced_to_its_level_not_beyond_a_niced_starter() -> None:
+    assert lockstep_nice(0) == LOCKSTEP_NICE
+    assert lockstep_nice(4) == LOCKSTEP_NICE - 4
+    assert lockstep_nice(LOCKSTEP_NICE) == 0 and lockstep_nice(15) == 0
