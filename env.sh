@@ -27,4 +27,9 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST
 # and each user of a machine gets a ROS domain of their own (1..100, from the user id) unless
 # ROS_DOMAIN_ID is already set: the real testbed's machines agree on one explicitly.
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( $(id -u) % 100 + 1 ))}"
+# One OpenBLAS thread per process unless the user says otherwise: the nodes' numpy works on one
+# table's cells at a time, arrays too small for BLAS to share out, while each process that
+# imports numpy would otherwise start a thread per core, which spin as they start (the CPU of a
+# node's start, hundreds of times over in `make test`).
+export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}"
 unset _fadm_root

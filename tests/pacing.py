@@ -68,6 +68,7 @@ UNPACED = (
     "test_layout.py",
     "test_pacing.py",
     "test_cpu_report.py",
+    "test_env.py",
     "test_shm_zombies.py",
 )
 
