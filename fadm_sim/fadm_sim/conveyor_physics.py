@@ -13,6 +13,7 @@ enter with `spawn` and leave with `remove` (in-feeds and out-feeds are the calle
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,7 +68,8 @@ class _Body:
     """One object: its pose and the warm start of its last solve (as `ObjectPhysics` keeps it)."""
 
     pose: NDArray[np.float64]
-    resting: tuple[bytes, bool, str] | None = None  # (contacts and pose, supported, reason) at rest
+    resting: tuple[bytes, bool, str] | None = None  # (pose, supported, reason) at rest
+    touched: tuple[bytes, NDArray[np.intp]] | None = None  # (pose, the cells under it there)
     contacts: bytes = b""
     basis: tuple[int, ...] = ()
     dual: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
@@ -116,6 +118,13 @@ class ConveyorPhysics:
         self.weight = float(spec.mass) * gravity
         self.mu_roll, self.mu_lateral = float(mu_roll), float(mu_lateral)
         self.reach = float(np.max(np.hypot(self.vertices[:, 0], self.vertices[:, 1])))
+        # Radius of the largest circle round the centre inside the footprint: its least distance
+        # to an edge's line (0 when the centre is not inside, and then of no use as a bound).
+        edges = np.roll(self.vertices, -1, axis=0) - self.vertices
+        lines = (self.vertices[:, 0] * edges[:, 1] - self.vertices[:, 1] * edges[:, 0]) / np.hypot(
+            edges[:, 0], edges[:, 1]
+        )
+        self.inner = max(float(lines.min()), 0.0)
         self.watch_gap = watch_gap
         # Spatial hash: square bins of side `reach`; an object's cells lie in the 3x3 bins round its centre.
         self._bin = self.reach
@@ -164,29 +173,46 @@ class ConveyorPhysics:
     def step(self, dt: float, rolling_direction: FloatArray, rim_speed: FloatArray) -> ConveyorStep:
         """Advance every object `dt` s under the wheels rolling along `rolling_direction` ((n,), rad)
         at `rim_speed` ((n,), m/s). An unsupported object does not move."""
+        return self.collected(self.step_objects(self.bodies, dt, rolling_direction, rim_speed))
+
+    def step_objects(
+        self, idents: Iterable[int], dt: float, rolling_direction: FloatArray, rim_speed: FloatArray
+    ) -> dict[int, ObjectStep]:
+        """`step` of the objects `idents` alone: each one's motion is its own cells' doing."""
+        return {
+            ident: self._step_body(self.bodies[ident], dt, rolling_direction, rim_speed) for ident in idents
+        }
+
+    def collected(self, results: Mapping[int, ObjectStep]) -> ConveyorStep:
+        """The step of every object, from each one's `results` (by id, in `bodies` order): the cells
+        under two of them, the pairs touching, the least gap and the new collisions."""
         owners = np.zeros(self.cells.shape[0], dtype=np.int64)
-        results: dict[int, ObjectStep] = {}
-        for ident, body in self.bodies.items():
-            touching = self.touching(body.pose)
-            owners[touching] += 1
-            results[ident] = self._step_body(body, touching, dt, rolling_direction, rim_speed)
+        for result in results.values():
+            owners[result.cells] += 1
         pairs, min_gap = self.gaps()
         touching_now = set(pairs)
         new = len(touching_now - self._colliding)
         self._colliding = touching_now
-        return ConveyorStep(results, np.flatnonzero(owners > 1), pairs, min_gap, new)
+        return ConveyorStep(dict(results), np.flatnonzero(owners > 1), pairs, min_gap, new)
 
-    def _step_body(
-        self, body: _Body, touching: NDArray[np.intp], dt: float, direction: FloatArray, speed: FloatArray
-    ) -> ObjectStep:
+    def close(self) -> None:
+        """Release what stepping holds: nothing here (`ShardedPhysics` ends its processes)."""
+
+    def _step_body(self, body: _Body, dt: float, direction: FloatArray, speed: FloatArray) -> ObjectStep:
+        # An object at rest stays where it was, and so do the cells under it.
+        where = body.pose.tobytes()
+        if body.touched is None or body.touched[0] != where:
+            touching = self.touching(body.pose)
+            touching.setflags(write=False)  # kept, and handed out in every step from here
+            body.touched = (where, touching)
+        touching = body.touched[1]
         if not np.any(speed[touching]):
             # Every wheel under it stopped: zero friction power at zero twist, the unique minimum
             # when it is supported (three wheels not in a line resist every motion); the pose
             # stays, and so does its support, found once.
-            key = touching.tobytes() + body.pose.tobytes()
-            if body.resting is None or body.resting[0] != key:
+            if body.resting is None or body.resting[0] != where:
                 support = support_forces(self.cells[touching], body.pose[:2], self.weight)
-                body.resting = (key, support.supported, support.reason)
+                body.resting = (where, support.supported, support.reason)
             return ObjectStep(np.zeros(3), touching, body.resting[1], body.resting[2])
         body.resting = None
         support = support_forces(self.cells[touching], body.pose[:2], self.weight)
@@ -220,7 +246,17 @@ class ConveyorPhysics:
         first, second = np.nonzero(np.triu(distance < 2.0 * self.reach + self.watch_gap, k=1))
         if not first.size:
             return [], math.inf
-        corners = np.stack([posed(self.vertices, self.bodies[i].pose) for i in idents])
+        if self.inner > 0.0:
+            # A footprint lies between the circles of radius `inner` and `reach` round its centre,
+            # which bound each pair's gap from below and above: only the pairs that may be the
+            # closest, or touch, are measured.
+            apart = distance[first, second]
+            upper = np.maximum(apart - 2.0 * self.inner, 0.0)
+            near = apart - 2.0 * self.reach <= upper.min()
+            first, second = first[near], second[near]
+        measured = np.unique(np.concatenate([first, second]))
+        corners = np.zeros((len(idents), *self.vertices.shape))
+        corners[measured] = [posed(self.vertices, self.bodies[idents[k]].pose) for k in measured.tolist()]
         gaps = footprint_gaps(corners[first], corners[second])
         touching = gaps <= 0.0
         pairs = [

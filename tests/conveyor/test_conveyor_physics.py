@@ -6,10 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from fadm_core.config import CellLayout, ObjectSpec
 from fadm_core.footprints import posed
-from fadm_sim.conveyor_physics import ConveyorPhysics, footprint_gap
+from fadm_sim.conveyor_physics import ConveyorPhysics, footprint_gap, footprint_gaps
 
 SQUARE = np.array([[0.2, 0.2], [-0.2, 0.2], [-0.2, -0.2], [0.2, -0.2]])
 
@@ -65,3 +66,35 @@ def test_an_object_on_stopped_wheels_stays_and_one_off_the_cells_is_unsupported(
     step = world.step(0.01, np.zeros(count), np.zeros(count))
     assert step.objects[1].supported and np.array_equal(world.pose(1), [0.1, 0.05, 0.3])
     assert not step.objects[2].supported and "wheel" in step.objects[2].reason
+
+
+IRREGULAR = np.array([[0.3, -0.1], [0.1, 0.2], [-0.25, 0.05], [-0.1, -0.2]])  # its centre inside
+OFF_CENTRE = np.array([[0.1, 0.05], [0.4, 0.05], [0.4, 0.3], [0.1, 0.3]])  # its centre outside
+
+
+@pytest.mark.parametrize("vertices", [SQUARE, IRREGULAR, OFF_CENTRE])
+def test_the_least_gap_and_the_touching_pairs_are_those_of_every_pair_measured(vertices: NDArray) -> None:
+    # Crowded random tables, with overlaps and without.
+    world = ConveyorPhysics(CellLayout.grid(12, 12, 0.15), ObjectSpec(vertices, 2.0), 0.8, 0.8)
+    assert (world.inner > 0.0) == (vertices is not OFF_CENTRE)
+    rng = np.random.default_rng(7)
+    seen_touching = seen_apart = 0
+    for _ in range(60):
+        world.bodies.clear()
+        count = int(rng.integers(2, 14))
+        for ident in range(count):
+            world.spawn(ident, (*rng.uniform(-1.2, 1.2, 2), rng.uniform(-np.pi, np.pi)))
+        corners = np.stack([posed(world.vertices, world.pose(i)) for i in range(count)])
+        first, second = np.triu_indices(count, k=1)
+        every = footprint_gaps(corners[first], corners[second])
+        centres = np.array([world.pose(i)[:2] for i in range(count)])
+        apart = centres[first] - centres[second]
+        watched = np.hypot(apart[:, 0], apart[:, 1]) < 2.0 * world.reach + world.watch_gap
+        pairs, least = world.gaps()
+        assert least == (every[watched].min() if watched.any() else math.inf)
+        assert pairs == [
+            (int(a), int(b)) for a, b, gap in zip(first, second, every, strict=True) if gap <= 0.0
+        ]
+        seen_touching += bool(pairs)
+        seen_apart += 0.0 < least < math.inf
+    assert seen_touching >= 5 and seen_apart >= 5
