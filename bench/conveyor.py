@@ -13,8 +13,8 @@ slots (at most the table's count below), each bound for the east edge, and one c
   the whole table (or the sim) computes; with several drivers, each maps only its own cells.
 The centralised controller (per-cell setpoints) does controller + map. Also timed: physics, one step
 of the table (`fadm_sim.conveyor_table`: the drives, then every object's power-dissipation
-solve) under the mapped setpoints, and the sim's real-time factor from map and physics: 10 ms
-of sim time over the time a step takes.
+solve, shared among `--physics-processes` processes) under the mapped setpoints, and the sim's
+real-time factor from map and physics: 10 ms of sim time over the time a step takes.
 
 Bytes per cycle, two ways of commanding the cells (CDR, as published):
 - per-cell setpoints: one `cell_commands` JointState (names, positions, velocities), growing
@@ -22,7 +22,7 @@ Bytes per cycle, two ways of commanding the cells (CDR, as published):
 - per-object motions: one fadm_msgs/ObjectMotions (id, pose, twist, moving per object),
   growing with the objects, not the cells.
 
-    python bench/conveyor.py [--cycles 300] [--json PATH]
+    python bench/conveyor.py [--cycles 300] [--physics-processes 1] [--json PATH]
 """
 
 from __future__ import annotations
@@ -78,12 +78,12 @@ def _scenario(
     return setup, control, poses, rng
 
 
-def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
+def measure(side: int, objects: int, cycles: int, seed: int, physics_processes: int = 1) -> dict[str, Any]:
     setup, control, poses, rng = _scenario(side, objects, seed)
     objects = len(poses)
     idents = sorted(poses)
     cells = control.controller.cells
-    table = ConveyorTable(setup, np.zeros(setup.layout.count, dtype=bool))
+    table = ConveyorTable(setup, np.zeros(setup.layout.count, dtype=bool), physics_processes)
     for ident in idents:
         table.physics.spawn(ident, poses[ident])
     seen: list[dict[int, Pose]] = []
@@ -108,6 +108,7 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
             seconds_to_stamp(k * 0.01), cycle.ids, cycle.poses, cycle.twists, cycle.moving
         )
         motion_bytes = len(serialize_message(motions))
+    table.close()
     cell_bytes = JointStateWire(setup.layout.joint_names).size - 8 * setup.layout.count  # no effort
     central = [c + m for c, m in zip(controller_ms, map_ms, strict=True)]
     # The same cycles again, on their own, one per period and idle in between, as the controller's
@@ -125,6 +126,7 @@ def measure(side: int, objects: int, cycles: int, seed: int) -> dict[str, Any]:
     return {
         "cells": setup.layout.count,
         "objects": objects,
+        "physics_processes": physics_processes,
         **_stats("traffic", traffic_ms),
         **_stats("controller", controller_ms),
         **_stats("alone", alone_ms),
@@ -142,9 +144,16 @@ def main() -> int:
     parser.add_argument("--cycles", type=int, default=300)
     parser.add_argument("--sides", type=int, nargs="+", default=list(TABLES), choices=list(TABLES))
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--physics-processes", type=int, default=1, help="processes sharing the physics, this one included"
+    )
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
-    rows = [measure(side, TABLES[side], args.cycles, args.seed) for side in args.sides]
+    if args.physics_processes < 1:
+        parser.error("--physics-processes must be at least 1")
+    rows = [
+        measure(side, TABLES[side], args.cycles, args.seed, args.physics_processes) for side in args.sides
+    ]
     columns = (
         "cells",
         "objects",
@@ -168,6 +177,15 @@ def main() -> int:
             p99 = target[f"{name}_ms_p99"]
             verdict = "met" if p99 <= 1.0 else "NOT met"
             print(f"target <= 1 ms per cycle at 200 objects and 4,096 cells, {name}: p99 {p99} ms, {verdict}")
+    fifty = next((r for r in rows if r["cells"] == 1024), None)
+    if fifty is not None:
+        factor = fifty["sim_real_time_factor"]
+        verdict = "met" if factor > 1.0 else "NOT met"
+        processes = args.physics_processes
+        print(
+            f"target: the sim faster than real time with {fifty['objects']} objects on 1,024 cells "
+            f"({processes} physics process{'es' if processes > 1 else ''}): {factor}, {verdict}"
+        )
     if args.json:
         args.json.write_text(json.dumps({"tables": rows}, indent=2) + "\n")
     return 0

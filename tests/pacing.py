@@ -51,6 +51,7 @@ UNPACED = (
     "conveyor/test_conveyor_control.py",
     "conveyor/test_conveyor_physics.py",
     "conveyor/test_multi_controller.py",
+    "conveyor/test_physics_shards.py",
     "conveyor/test_runner.py",
     "conveyor/test_traffic.py",
     "drivers/test_board.py",

@@ -137,7 +137,9 @@ def _max(values: list[float]) -> float | None:
 class Conveyor:
     """The engine: build with a setup, `run()` it."""
 
-    def __init__(self, setup: ConveyorSetup) -> None:
+    def __init__(self, setup: ConveyorSetup, physics_processes: int = 1) -> None:
+        """`physics_processes`: processes, this one included, that share the parcels' solves
+        (`ConveyorTable`); the run is the same whatever their number."""
         self.setup = s = setup
         self.rng = np.random.default_rng(s.seed)
         self.layout = s.layout
@@ -147,7 +149,7 @@ class Conveyor:
         self.grid, self.traffic = self.control.grid, self.control.traffic
         self.in_slots, self.out_slots = self.control.in_slots, self.control.out_slots
         self.spec = s.parcel
-        self.table = ConveyorTable(s, self.dead)
+        self.table = ConveyorTable(s, self.dead, physics_processes)
         self.physics = self.table.physics
         self.parcels: dict[int, _Parcel] = {}
         self.queues = [0] * len(self.in_slots)
@@ -163,16 +165,20 @@ class Conveyor:
         return now + float(self.rng.exponential(1.0 / rate)) if rate > 0.0 else math.inf
 
     def run(self) -> ConveyorResult:
+        """The scenario, once: the table's other processes, if any, end with it."""
         s, result = self.setup, self.result
         steps = round(s.seconds * s.rate_hz)
         frame_steps = round(s.frame_every * s.rate_hz) if s.frame_every > 0 else 0
         begin = time.perf_counter()
-        for step in range(steps):
-            now = step * self.dt
-            self._feed(now)
-            self._cycle(now)
-            if frame_steps and step % frame_steps == 0:
-                result.frames.append(self._snapshot())
+        try:
+            for step in range(steps):
+                now = step * self.dt
+                self._feed(now)
+                self._cycle(now)
+                if frame_steps and step % frame_steps == 0:
+                    result.frames.append(self._snapshot())
+        finally:
+            self.table.close()
         result.wall_s = time.perf_counter() - begin
         result.waiting_at_in_feeds = sum(self.queues)
         result.deadlocks = self.traffic.deadlocks
@@ -252,11 +258,11 @@ class Conveyor:
         self.control.remove(ident)
 
 
-def graph_result(setup: ConveyorSetup) -> ConveyorResult:
+def graph_result(setup: ConveyorSetup, physics_processes: int = 1) -> ConveyorResult:
     """The scenario run by the real nodes (`conveyor_graph`), in the runner's figures."""
     from fadm_control.conveyor_graph import GraphRun  # noqa: PLC0415 (rclpy only for --graph)
 
-    run = GraphRun(setup, echo=sys.stderr)
+    run = GraphRun(setup, echo=sys.stderr, physics_processes=physics_processes)
     figures = run.run()
     sim, controller = figures["sim"], figures["controller"]
     gap = float(sim.get("min_gap_m", "inf"))
@@ -317,7 +323,16 @@ def arguments(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--graph", action="store_true", help="run the real nodes over DDS (conveyor_controller, conveyor_sim)"
     )
-    return parser.parse_args(argv)
+    parser.add_argument(
+        "--physics-processes",
+        type=int,
+        default=1,
+        help="processes that share the parcels' physics, this one included (the same run, sooner)",
+    )
+    args = parser.parse_args(argv)
+    if args.physics_processes < 1:
+        parser.error("--physics-processes must be at least 1")
+    return args
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -338,11 +353,12 @@ def main(argv: list[str] | None = None) -> int:
         frame_every=0.2 if args.gif else 0.0,
     )
     try:
-        conveyor = Conveyor(setup)
+        # With --graph, the table here only lays out the pictures: conveyor_sim steps the parcels.
+        conveyor = Conveyor(setup, 1 if args.graph else args.physics_processes)
     except ValueError as exc:
         print(f"conveyor: {exc}", file=sys.stderr)
         return 2
-    result = graph_result(setup) if args.graph else conveyor.run()
+    result = graph_result(setup, args.physics_processes) if args.graph else conveyor.run()
     summary = result.summary()
     print(json.dumps(summary, indent=2))
     if args.json:

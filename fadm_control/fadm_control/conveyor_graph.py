@@ -48,9 +48,15 @@ class GraphRun:
     """One `--graph` run: start it with a setup, then `run()` (every process ends when it returns)."""
 
     def __init__(
-        self, setup: ConveyorSetup, echo: TextIO | None = None, log_path: Path | None = None
+        self,
+        setup: ConveyorSetup,
+        echo: TextIO | None = None,
+        log_path: Path | None = None,
+        physics_processes: int = 1,
     ) -> None:
+        """`physics_processes`: conveyor_sim's parameter of that name."""
         self.setup = s = setup
+        self.physics_processes = physics_processes
         self.rng = np.random.default_rng(s.seed + 1_000_003)  # arrivals: not the nodes' stream
         self.grid = slot_grid(s.layout, s.pitch, s.object_side, s.margin)
         self.in_slots, self.out_slots = feed_slots(self.grid, s.in_feeds, s.out_feeds)
@@ -97,7 +103,8 @@ class GraphRun:
 
         probe.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 10)
         graph.start(NodeSpec("fadm_control", "conveyor_controller", params))
-        graph.start(NodeSpec("fadm_sim", "conveyor_sim", params))
+        sim_params = params | {"physics_processes": self.physics_processes}
+        graph.start(NodeSpec("fadm_sim", "conveyor_sim", sim_params))
         graph.wait(lambda: truth.last() is not None, START_TIMEOUT, "the sim's first poses")
         graph.wait(lambda: states.last() is not None, START_TIMEOUT, "the controller's first states")
 

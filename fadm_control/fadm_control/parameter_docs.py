@@ -10,6 +10,7 @@ from fadm_core.schema import Schema, markdown
 from fadm_drivers.camera_config import CAMERA_SCHEMA, MARKER_POSE_SCHEMA
 from fadm_drivers.driver_config import DRIVER_SCHEMA, EMULATOR_SCHEMA
 from fadm_drivers.dxl_config import DXL_DRIVER_SCHEMA, DXL_EMULATOR_SCHEMA
+from fadm_sim.conveyor_table import CONVEYOR_SIM_DEFAULTS, CONVEYOR_SIM_SCHEMA
 from fadm_sim.sim_config import SIM_SCHEMA
 
 SCHEMAS: tuple[Schema, ...] = (
@@ -28,10 +29,12 @@ SCHEMAS: tuple[Schema, ...] = (
 
 def parameters_markdown() -> str:
     """The text of docs/parameters.md: the nodes of config/fadm.yaml, then the conveyor's two
-    nodes, whose defaults are the scenario's (ConveyorSetup), shared by the one-process runner."""
+    nodes, whose defaults are the scenario's (ConveyorSetup), shared by the one-process runner,
+    and conveyor_sim's own."""
     defaults = {schema.node: node_defaults(schema.node) for schema in SCHEMAS}
     defaults[CONVEYOR_SCHEMA.node] = ConveyorSetup().parameters()
-    return markdown((*SCHEMAS, CONVEYOR_SCHEMA), defaults, "config/fadm.yaml")
+    defaults[CONVEYOR_SIM_SCHEMA.node] = CONVEYOR_SIM_DEFAULTS
+    return markdown((*SCHEMAS, CONVEYOR_SCHEMA, CONVEYOR_SIM_SCHEMA), defaults, "config/fadm.yaml")
 
 
 if __name__ == "__main__":

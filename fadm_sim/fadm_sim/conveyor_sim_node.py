@@ -10,7 +10,8 @@ cell's wheel at zero), all stamped with the sim's own time (steps of 1 / rate_hz
 the wall clock when the machine is slow), and once a second `/diagnostics` (collisions, least gap).
 Motions older than `pose_timeout` s stop every cell. Services `sim/add_object` and
 `sim/remove_object` put objects on the table and take them off.
-Parameters: the conveyor scenario (fadm_core.conveyor_setup.CONVEYOR_SCHEMA).
+Parameters: the conveyor scenario (fadm_core.conveyor_setup.CONVEYOR_SCHEMA), and
+`physics_processes` (fadm_sim.conveyor_table.CONVEYOR_SIM_SCHEMA).
 """
 
 from __future__ import annotations
@@ -32,13 +33,14 @@ from fadm_core.node_runtime import (
     STREAM_SUBSCRIBE_QOS,
     declare_parameters,
     load_config,
+    parameter_values,
     run,
 )
 from fadm_core.object_messages import motions_from_msg, poses_to_msg
 from fadm_msgs.msg import ObjectMotions, ObjectPoses
 from fadm_msgs.srv import AddObject, RemoveObject
 from fadm_sim.conveyor_physics import footprint_gap
-from fadm_sim.conveyor_table import ConveyorTable
+from fadm_sim.conveyor_table import CONVEYOR_SIM_DEFAULTS, CONVEYOR_SIM_SCHEMA, ConveyorTable
 
 DIAGNOSTICS_PERIOD = 1.0  # s of wall time
 
@@ -47,14 +49,16 @@ class ConveyorSimNode(Node):
     def __init__(self) -> None:
         super().__init__("conveyor_sim")
         declare_parameters(self, CONVEYOR_SCHEMA, ConveyorSetup().parameters())
+        declare_parameters(self, CONVEYOR_SIM_SCHEMA, CONVEYOR_SIM_DEFAULTS)
         self.setup = s = load_config(self, ConveyorSetup.from_params, lambda _: None)
+        processes = CONVEYOR_SIM_SCHEMA.params["physics_processes"].read(parameter_values(self))
         self._rng = np.random.default_rng(s.seed)
         self.dead = s.dead_cells(self._rng)  # drawn first, as the one-process runner draws them
         layout = s.layout
         self.bounds = (layout.x.min(), layout.x.max(), layout.y.min(), layout.y.max())
         self.cells = s.object_cells()
         self.cells.set_dead(self.dead)
-        self.table = ConveyorTable(s, self.dead)
+        self.table = ConveyorTable(s, self.dead, processes)
         self.physics = self.table.physics
         self._codec = JointCodec(layout.count)
         self._motions: tuple[list[int], np.ndarray, np.ndarray, np.ndarray] = (
@@ -79,6 +83,10 @@ class ConveyorSimNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(s.period, self._step, clock=steady)
         self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, clock=steady)
+
+    def destroy_node(self) -> None:
+        self.table.close()  # the physics' other processes, if any
+        super().destroy_node()
 
     def _on_motions(self, msg: ObjectMotions) -> None:
         try:

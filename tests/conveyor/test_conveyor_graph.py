@@ -39,6 +39,7 @@ def test_conveyor_graph_delivers_parcels_without_collision_and_places_them(tmp_p
         "--graph",
         *TABLE,
         *("--rate", "4000", "--seconds", "15", "--seed", "3", "--json", str(out)),
+        *("--physics-processes", "2"),  # conveyor_sim shares its physics with a child process
     ]
     process = subprocess.Popen(
         command, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True

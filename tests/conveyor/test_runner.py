@@ -64,3 +64,22 @@ def test_the_command_line_writes_the_figures_and_pictures(tmp_path: Path) -> Non
     figures = json.loads(out.read_text())
     assert all(key in figures for key in KEYS)
     assert (tmp_path / "t.png").stat().st_size > 0 and (tmp_path / "t.gif").stat().st_size > 0
+
+
+def test_the_physics_shared_among_processes_gives_the_same_run(tmp_path: Path) -> None:
+    argv = ["--table", "16x16", "--in-feeds", "2", "--out-feeds", "3", "--rate", "4000", "--seconds", "8"]
+    timings = {"controller_ms_p99", "traffic_ms_p99", "physics_ms_mean", "real_time_factor"}
+    runs = []
+    for processes in ("1", "3"):
+        out = tmp_path / f"{processes}.json"
+        assert main([*argv, "--physics-processes", processes, "--json", str(out)]) == 0
+        runs.append({k: v for k, v in json.loads(out.read_text()).items() if k not in timings})
+    assert runs[0]["objects_max_simultaneous"] >= 3  # several parcels, in both shards
+    assert runs[0] == runs[1]
+
+
+def test_no_physics_processes_are_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as ended:
+        main(["--physics-processes", "0"])
+    assert ended.value.code == 2
+    assert "at least 1" in capsys.readouterr().err
