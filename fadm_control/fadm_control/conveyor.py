@@ -11,7 +11,8 @@ Each 1 / rate_hz s cycle: the camera sees every object's pose of the previous cy
 Gaussian noise; traffic turns destinations into goals; the controller commands the cells; the
 drives move (rate- and acceleration-limited, dead cells' wheels stuck at zero); each object
 moves by its own power-dissipation solve. In-feeds take arrivals of a Poisson stream (the given
-rate shared evenly) and put the next object on the table when their slot is free; an object
+rate shared evenly) and put the next object on the table when their slot is free and the wheels
+there have stopped; an object
 whose estimated pose has been within the placement tolerance of its out-feed goal for `dwell`
 cycles is taken off, its true error recorded.
 """
@@ -31,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from fadm_control.conveyor_control import ConveyorControl, placement_error
-from fadm_core.conveyor_setup import ConveyorSetup
+from fadm_core.conveyor_setup import STEER_HOLD_SPEED, ConveyorSetup
 from fadm_sim.conveyor_table import ConveyorTable
 
 
@@ -189,7 +190,7 @@ class Conveyor:
         return [(i, *pose) for i, pose in self.table.poses().items()]
 
     def _feed(self, now: float) -> None:
-        """Arrivals join their in-feed's queue; a free in-feed slot takes the next parcel."""
+        """Arrivals join their in-feed's queue; a free in-feed slot on still wheels takes the next parcel."""
         for k, slot in enumerate(self.in_slots):
             while self._arrivals[k] <= now:
                 self.queues[k] += 1
@@ -198,6 +199,8 @@ class Conveyor:
             if not self.queues[k] or slot in self.traffic.holder:
                 continue
             x, y = self.grid.centre(slot)
+            if not self._still_under(x, y):
+                continue
             jitter = self.rng.normal(0.0, 1.0, 3) * (0.002, 0.002, 0.005)
             pose = (x + float(jitter[0]), y + float(jitter[1]), float(jitter[2]))
             usable = self.control.usable_out_slots
@@ -218,6 +221,14 @@ class Conveyor:
                 continue
             self.physics.spawn(ident, pose)
             self.parcels[ident] = _Parcel(ident, now)
+
+    def _still_under(self, x: float, y: float) -> bool:
+        """Whether the wheels under a parcel put at (x, y) m have stopped, as their encoders say.
+        The parcel before may have left them turning, and cells steered towards the new parcel
+        while their wheels turn sweep it round."""
+        under = self.physics.touching(np.array([x, y, 0.0]))
+        rim = np.abs(self.table.wheel_rate()[under]) * self.setup.wheel_radius
+        return not np.any(rim > STEER_HOLD_SPEED)
 
     def _cycle(self, now: float) -> None:
         s, result = self.setup, self.result
