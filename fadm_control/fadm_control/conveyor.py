@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from fadm_control.conveyor_control import ConveyorControl, placement_error
-from fadm_core.conveyor_setup import STEER_HOLD_SPEED, ConveyorSetup
-from fadm_sim.conveyor_table import ConveyorTable
+from fadm_core.conveyor_setup import ConveyorSetup
+from fadm_sim.conveyor_table import ConveyorTable, cells_under
 
 
 @dataclass
@@ -152,6 +152,7 @@ class Conveyor:
         self.spec = s.parcel
         self.table = ConveyorTable(s, self.dead, physics_processes)
         self.physics = self.table.physics
+        self._in_feed_cells = [cells_under(s, (*self.grid.centre(k), 0.0)) for k in self.in_slots]
         self.parcels: dict[int, _Parcel] = {}
         self.queues = [0] * len(self.in_slots)
         self.next_ident = 1
@@ -199,7 +200,7 @@ class Conveyor:
             if not self.queues[k] or slot in self.traffic.holder:
                 continue
             x, y = self.grid.centre(slot)
-            if not self._still_under(x, y):
+            if not self.setup.wheels_still(self.table.wheel_rate()[self._in_feed_cells[k]]):
                 continue
             jitter = self.rng.normal(0.0, 1.0, 3) * (0.002, 0.002, 0.005)
             pose = (x + float(jitter[0]), y + float(jitter[1]), float(jitter[2]))
@@ -221,14 +222,6 @@ class Conveyor:
                 continue
             self.physics.spawn(ident, pose)
             self.parcels[ident] = _Parcel(ident, now)
-
-    def _still_under(self, x: float, y: float) -> bool:
-        """Whether the wheels under a parcel put at (x, y) m have stopped, as their encoders say.
-        The parcel before may have left them turning, and cells steered towards the new parcel
-        while their wheels turn sweep it round."""
-        under = self.physics.touching(np.array([x, y, 0.0]))
-        rim = np.abs(self.table.wheel_rate()[under]) * self.setup.wheel_radius
-        return not np.any(rim > STEER_HOLD_SPEED)
 
     def _cycle(self, now: float) -> None:
         s, result = self.setup, self.result
