@@ -11,8 +11,7 @@ Each 1 / rate_hz s cycle: the camera sees every object's pose of the previous cy
 Gaussian noise; traffic turns destinations into goals; the controller commands the cells; the
 drives move (rate- and acceleration-limited, dead cells' wheels stuck at zero); each object
 moves by its own power-dissipation solve. In-feeds take arrivals of a Poisson stream (the given
-rate shared evenly) and put the next object on the table when their slot is free and the wheels
-there have stopped; an object
+rate shared evenly) and put the next object on the table when their slot is free; an object
 whose estimated pose has been within the placement tolerance of its out-feed goal for `dwell`
 cycles is taken off, its true error recorded.
 """
@@ -33,7 +32,7 @@ import numpy as np
 
 from fadm_control.conveyor_control import ConveyorControl, placement_error
 from fadm_core.conveyor_setup import ConveyorSetup
-from fadm_sim.conveyor_table import ConveyorTable, cells_under
+from fadm_sim.conveyor_table import ConveyorTable
 
 
 @dataclass
@@ -152,7 +151,6 @@ class Conveyor:
         self.spec = s.parcel
         self.table = ConveyorTable(s, self.dead, physics_processes)
         self.physics = self.table.physics
-        self._in_feed_cells = [cells_under(s, (*self.grid.centre(k), 0.0)) for k in self.in_slots]
         self.parcels: dict[int, _Parcel] = {}
         self.queues = [0] * len(self.in_slots)
         self.next_ident = 1
@@ -191,7 +189,7 @@ class Conveyor:
         return [(i, *pose) for i, pose in self.table.poses().items()]
 
     def _feed(self, now: float) -> None:
-        """Arrivals join their in-feed's queue; a free in-feed slot on still wheels takes the next parcel."""
+        """Arrivals join their in-feed's queue; a free in-feed slot takes the next parcel."""
         for k, slot in enumerate(self.in_slots):
             while self._arrivals[k] <= now:
                 self.queues[k] += 1
@@ -200,8 +198,6 @@ class Conveyor:
             if not self.queues[k] or slot in self.traffic.holder:
                 continue
             x, y = self.grid.centre(slot)
-            if not self.setup.wheels_still(self.table.wheel_rate()[self._in_feed_cells[k]]):
-                continue
             jitter = self.rng.normal(0.0, 1.0, 3) * (0.002, 0.002, 0.005)
             pose = (x + float(jitter[0]), y + float(jitter[1]), float(jitter[2]))
             usable = self.control.usable_out_slots

@@ -19,18 +19,16 @@ from typing import Any, TextIO
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import JointState
 
 from fadm_control.conveyor_control import feed_slots, placement_error
 from fadm_control.traffic import Pose, slot_grid
 from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.graph import Graph, GraphError, NodeSpec, isolated_environment
-from fadm_core.messages import JointCodec, stamp_to_seconds
+from fadm_core.messages import stamp_to_seconds
 from fadm_core.object_messages import poses_from_msg
 from fadm_core.probe import Probe
 from fadm_msgs.msg import ObjectPoses, ObjectState, ObjectStates
 from fadm_msgs.srv import AddObject, RemoveObject
-from fadm_sim.conveyor_table import cells_under
 
 SERVICE_TIMEOUT = 10.0  # s for a node to answer a call
 START_TIMEOUT = 60.0  # s for the nodes to come up
@@ -62,7 +60,6 @@ class GraphRun:
         self.rng = np.random.default_rng(s.seed + 1_000_003)  # arrivals: not the nodes' stream
         self.grid = slot_grid(s.layout, s.pitch, s.object_side, s.margin)
         self.in_slots, self.out_slots = feed_slots(self.grid, s.in_feeds, s.out_feeds)
-        self._in_feed_cells = [cells_under(s, (*self.grid.centre(k), 0.0)) for k in self.in_slots]
         self.echo, self.log_path = echo, log_path
         self.figures: dict[str, Any] = {
             "arrived": 0,
@@ -98,8 +95,6 @@ class GraphRun:
         s, figures = self.setup, self.figures
         truth = probe.subscribe(ObjectPoses, "ground_truth/objects/poses", 10)
         states = probe.subscribe(ObjectStates, "objects/states", 10)
-        cell_states = probe.subscribe(JointState, "cell_states", 10)
-        codec = JointCodec(s.layout.count)
         diagnostics: dict[str, DiagnosticArray] = {}
 
         def on_diagnostics(msg: DiagnosticArray) -> None:
@@ -156,9 +151,6 @@ class GraphRun:
                     arrivals[k] = self._next(arrivals[k], feed_rate)
                 if not queues[k] or self._occupied(slot, on_table):
                     continue
-                wheels = cell_states.last()
-                if wheels is None or not s.wheels_still(codec.unpack(wheels)[3][self._in_feed_cells[k]]):
-                    continue  # as in the one-process runner: onto still wheels only
                 queues[k] -= 1
                 x, y = self.grid.centre(slot)
                 out = self.out_slots[int(self.rng.integers(len(self.out_slots)))]

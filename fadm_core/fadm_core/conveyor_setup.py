@@ -111,12 +111,6 @@ class ConveyorSetup:
             dead[rng.choice(count, round(self.dead_fraction * count), replace=False)] = True
         return dead
 
-    def wheels_still(self, wheel_rate: NDArray[np.float64]) -> bool:
-        """Whether the wheels turning at `wheel_rate` (rad/s each, as their encoders report) have
-        stopped: none with a rim speed above STEER_HOLD_SPEED. An in-feed puts a parcel on still
-        wheels only: cells steered towards it while their wheels turn would sweep it round."""
-        return not np.any(np.abs(wheel_rate) * self.wheel_radius > STEER_HOLD_SPEED)
-
     def seen(self, pose: tuple[float, float, float], rng: np.random.Generator) -> tuple[float, float, float]:
         """The camera's estimate of a true `pose` (x, y m, yaw rad): Gaussian noise of `noise_xy`
         per axis and `noise_yaw`, drawn from `rng`."""

@@ -15,7 +15,6 @@ from fadm_core.actuators import CellActuators
 from fadm_core.arrays import FloatArray
 from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.schema import Kind, Param, Schema
-from fadm_sim.contact import Footprint
 from fadm_sim.conveyor_physics import ConveyorPhysics, ConveyorStep
 from fadm_sim.physics_shards import ShardedPhysics
 
@@ -74,10 +73,3 @@ class ConveyorTable:
     def close(self) -> None:
         """End the physics' other processes, if any."""
         self.physics.close()
-
-
-def cells_under(setup: ConveyorSetup, pose: Pose) -> NDArray[np.intp]:
-    """Indices of the cells of `setup`'s table whose centre lies in a parcel's footprint at `pose`
-    (x, y m, yaw rad): the cells that will carry a parcel put there."""
-    cells = np.column_stack([setup.layout.x, setup.layout.y]).astype(float)
-    return np.flatnonzero(Footprint(setup.parcel.vertices).covers(cells, np.array(pose, dtype=float)))

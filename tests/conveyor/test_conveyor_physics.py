@@ -9,10 +9,8 @@ import pytest
 from numpy.typing import NDArray
 
 from fadm_core.config import CellLayout, ObjectSpec
-from fadm_core.conveyor_setup import ConveyorSetup
 from fadm_core.footprints import posed
 from fadm_sim.conveyor_physics import ConveyorPhysics, footprint_gap, footprint_gaps
-from fadm_sim.conveyor_table import ConveyorTable, cells_under
 
 SQUARE = np.array([[0.2, 0.2], [-0.2, 0.2], [-0.2, -0.2], [0.2, -0.2]])
 
@@ -100,13 +98,3 @@ def test_the_least_gap_and_the_touching_pairs_are_those_of_every_pair_measured(v
         seen_touching += bool(pairs)
         seen_apart += 0.0 < least < math.inf
     assert seen_touching >= 5 and seen_apart >= 5
-
-
-def test_the_cells_under_a_parcel_put_anywhere_are_those_the_physics_finds_under_it() -> None:
-    setup = ConveyorSetup(rows=12, cols=12)
-    table = ConveyorTable(setup, np.zeros(setup.layout.count, dtype=bool))
-    rng = np.random.default_rng(3)
-    for _ in range(50):
-        pose = (*rng.uniform(-1.0, 1.0, 2), rng.uniform(-np.pi, np.pi))
-        under = cells_under(setup, pose)
-        assert under.size and sorted(under) == sorted(table.physics.touching(np.array(pose)))

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from fadm_control.conveyor import Conveyor, main
@@ -84,17 +83,3 @@ def test_no_physics_processes_are_refused(capsys: pytest.CaptureFixture[str]) ->
         main(["--physics-processes", "0"])
     assert ended.value.code == 2
     assert "at least 1" in capsys.readouterr().err
-
-
-def test_an_in_feed_puts_its_next_parcel_on_still_wheels_only() -> None:
-    conveyor = Conveyor(ConveyorSetup(rows=12, cols=12, in_feeds=1, out_feeds=1, rate_per_hour=0, seconds=1))
-    conveyor.queues[0] = 1
-    x, y = conveyor.grid.centre(conveyor.in_slots[0])
-    under = conveyor.physics.touching(np.array([x, y, 0.0]))
-    wheels = conveyor.table.actuators.wheel_rate
-    wheels[under[-1]] = 1.0  # rad/s: one wheel the parcel before left turning
-    conveyor._feed(0.0)
-    assert conveyor.parcels == {} and conveyor.queues == [1]
-    wheels[under[-1]] = 0.0
-    conveyor._feed(0.01)
-    assert list(conveyor.parcels) == [1] and conveyor.queues == [0]
