@@ -47,7 +47,7 @@ class CpuReport:
     def __init__(self, path: Path) -> None:
         self.path = path
         self.modules: dict[str, list[float]] = {}
-        self.merged: dict[str, list[float]] | None = None  # every process's, in the main one at the end
+        self.report: dict[str, Any] | None = None  # every process's `summary`, in the main one at the end
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(self, item: pytest.Item) -> Iterator[None]:
@@ -75,13 +75,13 @@ class CpuReport:
                     into[k] += value
         for part in parts:
             part.unlink()
-        self.path.write_text(json.dumps(summary(merged), indent=1) + "\n")
-        self.merged = merged
+        self.report = summary(merged)
+        self.path.write_text(json.dumps(self.report, indent=1) + "\n")
 
     def pytest_terminal_summary(self, terminalreporter: Any) -> None:
-        if self.merged is None:
+        report = self.report
+        if report is None:
             return
-        report = summary(self.merged)
         write = terminalreporter.write_line
         write(
             f"CPU: {report['cpu_s']:.0f} s ({report['own_cpu_s']:.0f} in the test processes, "

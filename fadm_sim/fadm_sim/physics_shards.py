@@ -128,8 +128,8 @@ class ShardedPhysics(ConveyorPhysics):
     ) -> None:
         if shards < 1:
             raise ValueError(f"shards must be at least 1, not {shards}")
-        super().__init__(layout, spec, mu_roll, mu_lateral, gravity, watch_gap)
-        args = (layout, spec, mu_roll, mu_lateral, gravity, watch_gap)
+        args = (layout, spec, mu_roll, mu_lateral, gravity, watch_gap)  # each child's physics too
+        super().__init__(*args)
         self._children: list[_Child] = []
         self._finalizer = weakref.finalize(self, _close_all, self._children)
         try:
