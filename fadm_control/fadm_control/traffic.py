@@ -37,9 +37,16 @@ out-feed) hold their slots for good; a route meeting them is planned again aroun
 object that still waits longer than `stall_limit` s is reported as stalled (`deadlocks`). One
 that trails an object that stops moving (lost, stuck) gives back the shared slots its grown
 footprint does not reach into and is routed round it; where it already reaches into them, it
-backs off within the slot it has reached, which it holds, and then gives them back. Where
-another object trails it there, that one keeps one slot behind it only while it does not come
-back: it waits instead, and is reported if it waits that long.
+backs off within the slot it has reached, which it holds, and then gives them back. Where the
+slot it has reached is the one they share (the other stopped a hair short of leaving it), it
+is one slot behind the other along their lane, and goes on round it off the lane, sideways,
+taking free slots: it gives the shared one back as it leaves it. Where another object trails
+it there, that one keeps one slot behind it only while it does not come
+back, so a chain of trailers behind an object that will not move on backs off from its tail:
+the last of the chain is trailed by none, so it backs off (or gives the slots back at once),
+and then the one it trailed is trailed by none. No object starts to trail one in such a chain
+or one backing off, so the chain shrinks by one at each back-off, and every object of it is
+then an object waiting for the holder of its next slot, as above.
 
 No rclpy here.
 """
@@ -396,6 +403,7 @@ class Traffic:
         if tracked.route[tracked.front] == slot:
             # Its trailed slots are the last of its route it holds, freed in the order they were held.
             tracked.lead = None
+            tracked.backing = False
             self._refresh(tracked)
 
     def _index(self, slot: Slot) -> int:
@@ -469,9 +477,9 @@ class Traffic:
         rows = self._rows
         trailing = (rows.lead >= 0).nonzero()[0]
         leader = self._row_index(rows.lead[trailing])
-        halted = trailing[(rows.lost | rows.stuck)[leader]]
-        if halted.size:
-            for k in halted.tolist():
+        halted = self._halted_chains(trailing, leader)
+        if halted:
+            for k in halted:
                 self._untrail(k, at[k])
             self._flush()
             trailing = (rows.lead >= 0).nonzero()[0]
@@ -489,12 +497,27 @@ class Traffic:
         over = np.maximum(np.einsum("ij,ij->i", run, step) - (seen - self.grid.size), 0.0)
         rows.goal[trailing, :2] = run - over[:, None] * step
 
+    def _halted_chains(self, trailing: NDArray[np.intp], leader: NDArray[np.int64]) -> list[int]:
+        """Of the rows `trailing` (trailing the rows `leader`), those in a chain of trailers
+        behind an object that will not move on (lost, stuck), the chain's tail first: each is
+        followed only by those after it, so each can back off once those have (`_untrail`)."""
+        rows = self._rows
+        chained = np.zeros(len(rows.ids), dtype=bool)
+        behind = (rows.lost | rows.stuck)[leader]
+        chain: list[int] = []
+        while behind.any():
+            chain += trailing[behind].tolist()
+            chained[trailing[behind]] = True
+            behind = chained[leader] & ~chained[trailing]
+        return chain[::-1]
+
     def _untrail(self, k: int, pose: FloatArray) -> None:
         """Row `k`'s object gives back the slots it trails that its grown footprint at `pose` does
-        not reach into (its trailed object will not move on: traffic routes it round). Where it
-        still reaches into one, it backs off to the centre of the last slot it reached, which it
-        holds, unless another object trails it there: that one keeps one slot behind it only
-        while it does not come back."""
+        not reach into (its trailed object, or one further up its chain of trailers, will not
+        move on: traffic routes it round). Where it still reaches into one, it backs off to the
+        centre of the last slot it reached, which it holds, once no other object trails it
+        there: that one keeps one slot behind it only while it does not come back, and backs
+        off first."""
         tracked = self._rows.tracked[k]
         if np.isnan(pose[0]):
             return
@@ -536,7 +559,10 @@ class Traffic:
             cx, cy = grid.centre(route[tracked.rear])
             if max(abs(pose[0] - cx), abs(pose[1] - cy)) < grid.size - self.release_slack:
                 break
-            self._free(route[tracked.rear])
+            if self.trailer.get(route[tracked.rear]) == tracked.ident:
+                del self.trailer[route[tracked.rear]]  # a slot it shared with one that will not move on
+            else:
+                self._free(route[tracked.rear])
             tracked.rear += 1
 
     def _watch(self, now: float, at: FloatArray, present: NDArray[np.bool_]) -> None:
@@ -596,8 +622,12 @@ class Traffic:
         # How far along the lane each holder they may trail is (m), by the asking row.
         trail = dict(zip(ask[may].tolist(), holder_along[trailable].tolist(), strict=True))
         waits[may] = False
-        # An object trailing another takes no free slot (the one trailed may need it next): it waits.
-        waits |= (holder < 0) & (rows.lead[ask] >= 0)
+        # An object trailing another takes no free slot (the one trailed may need it next): it waits,
+        # unless the one it trails will not move on and it has reached the slot they share.
+        trails = rows.lead[ask] >= 0
+        leader = self._row_index(rows.lead[ask])
+        halted = trails & (rows.ids[leader] == rows.lead[ask]) & (rows.lost | rows.stuck)[leader]
+        waits |= (holder < 0) & trails & ~(halted & (rows.reached[ask] == rows.front[ask]))
         for k in ask[waits].tolist():
             if now - rows.waiting_since[k] > self.stall_limit and rows.ids_list[k] not in self._stalled:
                 self._stalled.add(rows.ids_list[k])
@@ -611,6 +641,9 @@ class Traffic:
             if free or (k in trail and holder_of is not None and self._may_trail(tracked, wanted, holder_of)):
                 if free:
                     self._take(wanted, tracked.ident)
+                    # It goes on round the one it trailed, off their lane: `_advance` gives the
+                    # shared slot back as it leaves it.
+                    tracked.lead, tracked.backing = None, False
                 else:
                     self.trailer[wanted] = tracked.ident
                     tracked.lead = holder_of
@@ -636,6 +669,8 @@ class Traffic:
         if wanted in self.trailer:
             return False
         other = self.objects[holder]
+        if other.backing or self._behind_halted(other):
+            return False
         index = other.route.index(wanted)
         entry = _step(tracked.route[tracked.front], wanted)
         return (
@@ -643,6 +678,14 @@ class Traffic:
             and index + 1 < len(other.route)
             and _step(wanted, other.route[index + 1]) == entry
         )
+
+    def _behind_halted(self, tracked: Tracked) -> bool:
+        """Whether `tracked` is in a chain of trailers behind an object that will not move on."""
+        while tracked.lead is not None:
+            tracked = self.objects[tracked.lead]
+            if tracked.lost or tracked.stuck:
+                return True
+        return False
 
     def _set_waiting(self, k: int, since: float | None) -> None:
         self._rows.tracked[k].waiting_since = since

@@ -302,6 +302,77 @@ def test_a_parcel_trailing_one_stopped_past_a_slots_centre_backs_off_and_goes_ro
     assert not world.trailer and (1, 0) not in world.objects[2].route[1:]
 
 
+def test_a_chain_of_trailers_behind_one_that_stops_for_good_backs_off_tail_first_and_goes_round() -> None:
+    # Object 1 stops for good on its way from (2, 1) into (3, 1); object 2 trails it one slot
+    # behind, reaching into (2, 1), and object 3 trails object 2 the same way. Object 2 can back
+    # off only once object 3 no longer trails it: without that, both waited there for ever.
+    grid = slot_grid(CellLayout.grid(36, 36, PITCH), PITCH, SIDE, MARGIN)  # 9 x 9 slots: room to go round
+    world = Traffic(grid, SQUARE, PITCH + MARGIN, 0.01, out_feeds=[(8, 1)], stuck_after=1.0)
+    x, y, yaw = at(grid, 2, 1)
+    pinned = (x + 0.19, y, yaw)
+    assert world.add(1, pinned, at(grid, 8, 1)) is None
+    assert world.add(2, at(grid, 1, 1), at(grid, 8, 1)) is None
+    assert world.add(3, at(grid, 0, 1), at(grid, 8, 1)) is None
+    poses = {1: pinned, 2: at(grid, 1, 1), 3: at(grid, 0, 1)}
+    chained, backed, delivered = False, {2: math.inf, 3: math.inf}, set[int]()
+    for k in range(4000):
+        goals = world.update(k * 0.01, poses)
+        chained |= not delivered and world.objects[3].lead == 2 and world.objects[2].lead == 1
+        for ident in {2, 3} - delivered:  # object 1 is pinned (dead cells under it)
+            poses[ident] = move(poses[ident], goals[ident], 0.01)
+            if world.objects[ident].backing:
+                backed[ident] = min(backed[ident], k * 0.01)
+            if world.arrived(ident) and math.dist(poses[ident][:2], goals[ident][:2]) < 1e-9:
+                delivered.add(ident)
+                world.remove(ident)
+                del poses[ident]
+        for a, b in ((1, 2), (1, 3), (2, 3)):
+            if a in poses and b in poses:
+                gap = footprint_gap(posed(SQUARE, poses[a]), posed(SQUARE, poses[b]))
+                assert gap >= PITCH + MARGIN - 0.002 - 0.01 - 1e-9  # as above: a turn may cut its corner
+        if delivered == {2, 3}:
+            break
+    assert chained and world.objects[1].stuck
+    assert delivered == {2, 3} and world.deadlocks == 0
+    assert backed[3] < backed[2] < 3.0  # the tail of the chain first
+    assert not world.trailer and world.held(1) == [(2, 1), (3, 1), (4, 1)]
+
+
+def test_a_parcel_at_the_centre_of_a_slot_it_trails_one_that_stops_for_good_in_goes_on_round() -> None:
+    # Object 1 goes north up column 2 and turns east at (2, 2); it stops for good there, a hair
+    # short of having left (2, 1). Object 2, trailing it into (2, 1), has reached that slot's
+    # centre and turns east there: it cannot back off within a slot of its own, and waited for ever.
+    grid = slot_grid(CellLayout.grid(36, 36, PITCH), PITCH, SIDE, MARGIN)
+    world = Traffic(
+        grid, SQUARE, PITCH + MARGIN, 0.01, out_feeds=[(3, 2), (4, 1)], blocked=[(3, 0)], stuck_after=1.0
+    )
+    assert world.add(1, at(grid, 2, 0), at(grid, 3, 2)) is None
+    assert world.objects[1].route == [(2, 0), (2, 1), (2, 2), (3, 2)]
+    poses = {1: at(grid, 2, 0)}
+    x, y, yaw = at(grid, 2, 2)
+    pinned = (x + 0.2, y - 0.003, yaw)  # in (2, 1) by more than the release slack
+    shared, delivered = False, False
+    for k in range(3000):
+        goals = world.update(k * 0.01, poses)
+        if 2 not in world.objects and (2, 0) not in world.holder:
+            assert world.add(2, at(grid, 2, 0), at(grid, 4, 1)) is None
+            assert world.objects[2].route == [(2, 0), (2, 1), (3, 1), (4, 1)]
+            poses[2] = at(grid, 2, 0)
+            continue
+        poses[1] = move(poses[1], goals[1], 0.01) if poses[1][1] < pinned[1] - 0.01 else pinned
+        if 2 in poses:
+            poses[2] = move(poses[2], goals[2], 0.01)
+            shared |= world.trailer.get((2, 1)) == 2 and world.objects[2].reached == 1
+            gap = footprint_gap(posed(SQUARE, poses[1]), posed(SQUARE, poses[2]))
+            assert gap >= PITCH + MARGIN - 0.002 - 0.01 - 0.003 - 1e-9  # as above, and the hair
+            if world.arrived(2) and math.dist(poses[2][:2], goals[2][:2]) < 1e-9:
+                delivered = True
+                break
+    assert shared and world.objects[1].stuck
+    assert delivered and world.deadlocks == 0 and not world.trailer
+    assert world.holder.get((2, 1)) == 1  # object 1 still reaches into it
+
+
 def test_of_the_shortest_routes_the_one_fewest_other_routes_share_is_taken() -> None:
     world = traffic(out_feeds=[(3, 3)])
     grid = world.grid
