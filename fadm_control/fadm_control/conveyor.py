@@ -39,6 +39,7 @@ from fadm_sim.conveyor_table import ConveyorTable
 class _Parcel:
     ident: int
     entered: float  # s
+    in_feed: int  # the index of the in-feed it was placed on
 
 
 @dataclass
@@ -73,6 +74,11 @@ class ConveyorResult:
     busiest: list[tuple[int, float, float, float]] = field(default_factory=list)
     learnt_dead_cells: int | None = None  # --graph: the dead cells the controller learnt from cell_states
     refusals: list[str] = field(default_factory=list)  # why each refused object was refused
+    # In one process: after the warm-up, the parcels placed on each in-feed, and the cycles its
+    # slot was held by a parcel placed on another (passing through), of `counted_cycles`.
+    in_feed_placed: list[int] = field(default_factory=list)
+    in_feed_passing: list[int] = field(default_factory=list)
+    counted_cycles: int = 0
 
     def summary(self) -> dict[str, Any]:
         s = self.setup
@@ -98,6 +104,12 @@ class ConveyorResult:
             "per_hour": round(3600.0 * self.delivered_after_warmup / counted, 1),
             "refused": self.refused,
             "refusal_reasons": dict(Counter(self.refusals).most_common()),
+            "per_hour_by_in_feed": [round(3600.0 * n / counted, 1) for n in self.in_feed_placed] or None,
+            "in_feed_passing_share": (
+                [round(n / self.counted_cycles, 3) for n in self.in_feed_passing]
+                if self.counted_cycles
+                else None
+            ),
             "objects_max_simultaneous": self.objects_max_simultaneous,
             "collisions": self.collisions,
             "shared_cell_steps": self.shared_cell_steps,
@@ -155,7 +167,11 @@ class Conveyor:
         self.queues = [0] * len(self.in_slots)
         self.next_ident = 1
         self.result = ConveyorResult(
-            s, dead_cells=int(self.dead.sum()), blocked_slots=len(self.traffic.blocked)
+            s,
+            dead_cells=int(self.dead.sum()),
+            blocked_slots=len(self.traffic.blocked),
+            in_feed_placed=[0] * len(self.in_slots),
+            in_feed_passing=[0] * len(self.in_slots),
         )
         feed_rate = s.rate_per_hour / 3600.0 / max(len(self.in_slots), 1)  # objects/s per in-feed
         self._arrivals = [self._next_arrival(0.0, feed_rate) for _ in self.in_slots]
@@ -217,7 +233,8 @@ class Conveyor:
                 self.result.refusals.append(reason)
                 continue
             self.physics.spawn(ident, pose)
-            self.parcels[ident] = _Parcel(ident, now)
+            self.parcels[ident] = _Parcel(ident, now, k)
+            self.result.in_feed_placed[k] += int(now >= self.setup.warmup)
 
     def _cycle(self, now: float) -> None:
         s, result = self.setup, self.result
@@ -239,6 +256,11 @@ class Conveyor:
         result.unsupported_steps += sum(not o.supported for o in step.objects.values())
         result.min_gap = min(result.min_gap, step.min_gap)
         result.steps_closer_than_pitch += int(step.min_gap < s.pitch)
+        if now >= s.warmup:
+            result.counted_cycles += 1
+            for k, slot in enumerate(self.in_slots):
+                parcel = self.parcels.get(self.traffic.holder.get(slot, -1))
+                result.in_feed_passing[k] += int(parcel is not None and parcel.in_feed != k)
         if len(self.parcels) > result.objects_max_simultaneous:
             result.objects_max_simultaneous = len(self.parcels)
             result.busiest = self._snapshot()

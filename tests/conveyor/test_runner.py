@@ -36,7 +36,8 @@ def test_a_few_objects_are_delivered_without_collision(dead: float) -> None:
         dead_fraction=dead,
     )
     conveyor = Conveyor(setup)
-    summary = conveyor.run().summary()
+    result = conveyor.run()
+    summary = result.summary()
     assert summary["delivered"] >= 3
     assert summary["collisions"] == 0 and summary["shared_cell_steps"] == 0
     assert summary["controller_conflicts"] == 0 and summary["deadlocks"] == 0
@@ -50,6 +51,10 @@ def test_a_few_objects_are_delivered_without_collision(dead: float) -> None:
         summary["delivered"] + summary["refused"] + len(conveyor.parcels) + summary["waiting_at_in_feeds"]
     )
     assert summary["arrived"] == accounted
+    # Each in-feed's parcels (no warm-up here): those delivered and those still on the table.
+    assert sum(result.in_feed_placed) == summary["delivered"] + len(conveyor.parcels)
+    assert len(summary["per_hour_by_in_feed"]) == len(summary["in_feed_passing_share"]) == 2
+    assert all(0.0 <= share < 1.0 for share in summary["in_feed_passing_share"])
     if dead:
         assert summary["dead_cells"] == round(dead * 256)
 
@@ -63,6 +68,7 @@ def test_the_command_line_writes_the_figures_and_pictures(tmp_path: Path) -> Non
     )
     figures = json.loads(out.read_text())
     assert all(key in figures for key in KEYS)
+    assert figures["in_feed_passing_share"] == [0.0]  # one in-feed: no parcel passes through it
     assert (tmp_path / "t.png").stat().st_size > 0 and (tmp_path / "t.gif").stat().st_size > 0
 
 
