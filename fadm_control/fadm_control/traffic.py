@@ -32,6 +32,9 @@ cycle, and it ends at an object that is not waiting. That one is driving towards
 reserved slot (the law converges, so it reaches it), or it has reached its destination, where
 an out-feed removes it. Either way it moves on and releases a slot, and the first to ask for
 that slot gets it; by induction along the acyclic order every object reaches its destination.
+A slot handed on to a trailer is not released, so a lane's stream of trailers could keep a
+crossing slot from an object waiting to cross for ever: once that one has waited `yield_after`
+s, no object that asked after it trails into the slot, and the stream frees it.
 Objects that never move (an unannounced one, a lost one, one parked at a goal that is no
 out-feed) hold their slots for good; a route meeting them is planned again around them, and an
 object that still waits longer than `stall_limit` s is reported as stalled (`deadlocks`). One
@@ -235,6 +238,8 @@ class Traffic:
     reaches out of its slots' shape) is granted no further slot until the law has turned it back.
     `stuck_after` (s): an object that has come no closer to its goal for this long (held by dead
     cells, say) is treated as one that never moves: routes are planned around it.
+    `yield_after` (s): an object that has waited this long for a slot is not passed over by
+    trailers (`_yielding`).
     """
 
     def __init__(
@@ -248,6 +253,7 @@ class Traffic:
         blocked: Iterable[Slot] = (),
         out_feeds: Iterable[Slot] = (),
         stall_limit: float = 60.0,
+        yield_after: float = 3.0,
         release_slack: float = 0.002,
         max_yaw_error: float = math.inf,
         stuck_after: float = math.inf,
@@ -260,6 +266,7 @@ class Traffic:
         self.blocked = set(blocked)
         self.out_feeds = set(out_feeds)
         self.stall_limit = stall_limit
+        self.yield_after = yield_after
         self.release_slack = release_slack
         self.max_yaw_error = max_yaw_error
         self.stuck_after = stuck_after
@@ -610,14 +617,14 @@ class Traffic:
         moving_on = ~rows.lost & ~rows.stuck & (rows.out_feed | (rows.front < rows.last - 1))
         row = self._row_index(holder)
         waits = (holder >= 0) & (rows.ids[row] == holder) & moving_on[row]
-        # Of those, the ones that may trail the holder: it is past the slot's centre, and they
-        # trail no other.
+        # Of those, the ones that may trail the holder: it is past the slot's centre, they trail
+        # no other, and they need not yield the slot (`_yielding`).
         held = waits.nonzero()[0]
         asker, step = ask[held], rows.wanted_step[ask[held]]
         holder_along = (at[row[held], :2] * step).sum(axis=1)
         past = holder_along >= (self._centres[rows.wanted[asker]] * step).sum(axis=1)
         lead = rows.lead[asker]
-        trailable = past & ((lead < 0) | (lead == holder[held]))
+        trailable = past & ((lead < 0) | (lead == holder[held])) & ~self._yielding(now, ask)[held]
         may = held[trailable]
         # How far along the lane each holder they may trail is (m), by the asking row.
         trail = dict(zip(ask[may].tolist(), holder_along[trailable].tolist(), strict=True))
@@ -660,6 +667,17 @@ class Traffic:
             if now - tracked.waiting_since > self.stall_limit and tracked.ident not in self._stalled:
                 self._stalled.add(tracked.ident)
                 self.deadlocks += 1
+
+    def _yielding(self, now: float, ask: NDArray[np.intp]) -> NDArray[np.bool_]:
+        """Of the rows `ask`, each asking for the slot after its front, those that must not trail
+        into it: another has asked for it before them and waited longer than `yield_after` s.
+        Trailers hand a lane's slots on without freeing them, so a stream of them would keep a
+        crossing slot from an object waiting to cross the lane for ever; the wait is bounded."""
+        rows = self._rows
+        wanted, since = rows.wanted[ask], rows.waiting_since[ask]
+        earliest = np.full(self._held_by.size, np.inf)
+        np.minimum.at(earliest, wanted, np.where(now - since > self.yield_after, since, np.inf))
+        return earliest[wanted] < since
 
     def _may_trail(self, tracked: Tracked, wanted: Slot, holder: int) -> bool:
         """Whether `tracked` may hold `wanted` with `holder`, which is past its centre along the way

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from fadm_control.traffic import Pose, SlotGrid, Traffic, blocked_slots, slot_grid
 from fadm_core.config import CellLayout
@@ -371,6 +372,41 @@ def test_a_parcel_at_the_centre_of_a_slot_it_trails_one_that_stops_for_good_in_g
     assert shared and world.objects[1].stuck
     assert delivered and world.deadlocks == 0 and not world.trailer
     assert world.holder.get((2, 1)) == 1  # object 1 still reaches into it
+
+
+@pytest.mark.parametrize(("yield_after", "passing"), [(0.5, {4, 5, 6}), (3.0, set(range(4, 11)))])
+def test_a_lanes_stream_of_trailers_yields_a_crossing_slot_to_one_waiting_to_cross(
+    yield_after: float, passing: set[int]
+) -> None:
+    # Parcels follow one another north up column 2, each trailing the one before; object 100
+    # comes to (1, 2) to cross it eastwards once the stream flows. Each slot of the column passed
+    # from a parcel to its trailer without ever being free: object 100 waited until the stream
+    # ended (all 9 from the 4th on went first). Now those that asked before it go first, and the
+    # others until it has waited `yield_after` s: 3 of 12 at 0.5 s, 7 at 3 s.
+    world = traffic(out_feeds=[(2, 5), (5, 2)], yield_after=yield_after)
+    grid = world.grid
+    poses: dict[int, Pose] = {}
+    stream, passed, crossed = list(range(1, 13)), set[int | None](), False
+    for k in range(4000):
+        if stream and (2, 0) not in world.holder:
+            assert world.add(stream[0], at(grid, 2, 0), at(grid, 2, 5)) is None
+            poses[stream.pop(0)] = at(grid, 2, 0)
+        if k == 300:
+            assert world.add(100, at(grid, 1, 2), at(grid, 5, 2)) is None
+            poses[100] = at(grid, 1, 2)
+        goals = world.update(k * 0.01, poses)
+        crossed |= world.holder.get((2, 2)) == 100
+        if k >= 300 and not crossed:
+            passed |= {world.holder.get((2, 2)), world.trailer.get((2, 2))} - {None}
+        for ident in list(goals):
+            poses[ident] = move(poses[ident], goals[ident], 0.01)
+            if world.arrived(ident) and math.dist(poses[ident][:2], goals[ident][:2]) < 1e-9:
+                world.remove(ident)
+                del poses[ident]
+        if k > 300 and not poses and not stream:
+            break
+    assert crossed and not poses and world.deadlocks == 0
+    assert passed == passing
 
 
 def test_of_the_shortest_routes_the_one_fewest_other_routes_share_is_taken() -> None:
