@@ -44,12 +44,12 @@ backs off within the slot it has reached, which it holds, and then gives them ba
 slot it has reached is the one they share (the other stopped a hair short of leaving it), it
 is one slot behind the other along their lane, and goes on round it off the lane, sideways,
 taking free slots: it gives the shared one back as it leaves it. Where another object trails
-it there, that one keeps one slot behind it only while it does not come
-back, so a chain of trailers behind an object that will not move on backs off from its tail:
-the last of the chain is trailed by none, so it backs off (or gives the slots back at once),
-and then the one it trailed is trailed by none. No object starts to trail one in such a chain
-or one backing off, so the chain shrinks by one at each back-off, and every object of it is
-then an object waiting for the holder of its next slot, as above.
+it there, that one keeps one slot behind it only while it does not come back, so a chain of
+trailers behind an object that will not move on backs off from its tail: the last of the
+chain is trailed by none, so it backs off (or gives the slots back at once), and then the one
+it trailed is trailed by none. No object starts to trail one in such a chain or one backing
+off, so the chain shrinks by one at each back-off, and every object of it is then an object
+waiting for the holder of its next slot, as above.
 
 No rclpy here.
 """
